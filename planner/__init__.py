@@ -1,0 +1,1 @@
+"""Graph search over retargeted motion primitives."""

@@ -1,0 +1,1 @@
+"""highway-env integration for mplib."""
