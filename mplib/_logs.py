@@ -1,0 +1,676 @@
+"""Trajectory logs: loading, validation, writing and observations.
+
+This module is the data front end of the method of Wang et al. (ITSC 2018), "Learning
+to Segment and Represent Motion Primitives from Driving Data": it turns vehicle logs
+into tracks, uniformly sampled state sequences, and gives each track the observation
+sequence o(t) = [Δθ(t), v(t)] that the segmentation (Sec. III of the paper) works on.
+
+Schema (see ``mplib/data/README.md``): one CSV row per vehicle state with the columns
+``location, scenario, track_id, t_s, x_m, y_m, heading_rad, speed_mps``; gzip allowed.
+A track is the rows sharing ``(location, scenario, track_id)``, in file order, across
+all files loaded together.
+
+Conventions (one definition each, used by the whole project)
+-------------------------------------------------------------
+- Heading θ is the course angle counter-clockwise from +x [rad]. Logs give it wrapped;
+  the loader unwraps it per track (:func:`numpy.unwrap`), with θ(0) in [-π, π].
+- Below :data:`STOP_SPEED_MPS` the course angle is undefined (a standing car has no
+  course, and headings computed from positions are pure noise there), so the heading is
+  held at the last value observed while moving, or, before the first moving sample, at
+  the first moving value. A track that never moves keeps its first heading throughout.
+- The time step ``dt`` of a track is the median of its time differences. A track whose
+  steps differ from the median by more than :data:`DT_TOLERANCE` (relative) is
+  resampled onto ``t0 + k·dt`` by linear interpolation (heading interpolated
+  unwrapped) and flagged ``resampled``; this is not an error.
+- Observation o(t) = [Δθ(t), v(t)], Δθ(t) = θ(t) − θ(t−1) [rad per step], Δθ(0) = 0.
+
+Validation
+----------
+Every problem raises :class:`~mplib.errors.DataError` with a one-line message naming
+the file and the 1-based line (header = row 1) or the field: missing columns, wrong
+field count, non-numeric, NaN/inf or negative-speed values, time not strictly
+increasing within a track, duplicated timestamps, an empty file, an unreadable gzip.
+With ``skip_bad_rows=True`` bad rows are dropped instead and counted by reason in
+:attr:`LoadReport.n_rows_skipped` (a duplicated timestamp keeps the first row). Valid
+tracks too short to use are skipped and counted by reason in
+:attr:`LoadReport.n_tracks_skipped`.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import math
+import os
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mplib.errors import DataError, ParameterError
+
+__all__ = [
+    "COLUMNS",
+    "STOP_SPEED_MPS",
+    "Track",
+    "LoadReport",
+    "bundled_log_paths",
+    "load_logs",
+    "observations",
+    "write_log",
+    "make_track",
+]
+
+#: Required columns of the log schema, in the order :func:`write_log` writes them.
+COLUMNS: tuple[str, ...] = (
+    "location", "scenario", "track_id", "t_s", "x_m", "y_m", "heading_rad", "speed_mps",
+)
+_KEY_COLUMNS = COLUMNS[:3]
+_NUM_COLUMNS = COLUMNS[3:]
+
+#: Below this speed the course angle is undefined and the heading is held. [m/s]
+STOP_SPEED_MPS = 0.5
+#: Largest relative deviation of a time step from the track's median step that still
+#: counts as uniform; above it the track is resampled. Covers the rounding of time
+#: stamps to 1 ms at 10 Hz. [-]
+DT_TOLERANCE = 0.02
+#: A gap longer than this many median steps is not interpolated: strict loading raises,
+#: ``skip_bad_rows`` skips the track. Guards against a corrupted time stamp turning one
+#: track into millions of invented samples. [steps]
+MAX_GAP_STEPS = 100
+#: Fewest samples a usable track has. [-]
+MIN_SAMPLES = 3
+
+_GZIP_MAGIC = b"\x1f\x8b"
+_PI = math.pi
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One vehicle's uniformly sampled trajectory.
+
+    Attributes
+    ----------
+    location, scenario, track_id : str
+        The track's key in the log schema.
+    source : str
+        File the track was read from (``"<memory>"`` when built by :func:`make_track`;
+        several files are joined by :data:`os.pathsep`).
+    t : ndarray of shape (n,)
+        Time since the recording window's start [s], strictly increasing, step ``dt``.
+    x, y : ndarray of shape (n,)
+        Position in a local planar frame [m].
+    heading : ndarray of shape (n,)
+        Course angle counter-clockwise from +x [rad], unwrapped, held while stopped.
+    speed : ndarray of shape (n,)
+        Speed [m/s], non-negative.
+    dt : float
+        Sample step [s] (median of the original steps).
+    resampled : bool
+        True when the original steps were not uniform and the track was resampled.
+    """
+
+    location: str
+    scenario: str
+    track_id: str
+    source: str
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    speed: NDArray[np.float64]
+    dt: float
+    resampled: bool = False
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        """``(location, scenario, track_id)``."""
+        return (self.location, self.scenario, self.track_id)
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.t.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """``t[-1] - t[0]`` [s]."""
+        return float(self.t[-1] - self.t[0])
+
+    def __repr__(self) -> str:
+        return (f"Track({self.location!r}, {self.scenario!r}, {self.track_id!r}, n={self.n}, "
+                f"dt={self.dt:g}, duration={self.duration:.2f}s, resampled={self.resampled})")
+
+
+@dataclass
+class LoadReport:
+    """What :func:`load_logs` read, skipped and changed.
+
+    Attributes
+    ----------
+    files : list of str
+        Files read, in order.
+    n_rows : int
+        Data rows read (header and blank lines excluded), kept or not.
+    n_rows_skipped : dict of str to int
+        Rows dropped with ``skip_bad_rows=True``, by reason.
+    n_tracks : int
+        Tracks returned.
+    n_tracks_skipped : dict of str to int
+        Valid tracks not returned, by reason (e.g. too short).
+    n_tracks_resampled : int
+        Returned tracks that were resampled to a uniform step.
+    messages : list of str
+        Human-readable notes (first bad row per reason, resampled tracks, ...).
+    """
+
+    files: list[str] = field(default_factory=list)
+    n_rows: int = 0
+    n_rows_skipped: dict[str, int] = field(default_factory=dict)
+    n_tracks: int = 0
+    n_tracks_skipped: dict[str, int] = field(default_factory=dict)
+    n_tracks_resampled: int = 0
+    messages: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the report as a JSON-able dict."""
+        return {
+            "files": list(self.files),
+            "n_rows": int(self.n_rows),
+            "n_rows_skipped": {k: int(v) for k, v in self.n_rows_skipped.items()},
+            "n_tracks": int(self.n_tracks),
+            "n_tracks_skipped": {k: int(v) for k, v in self.n_tracks_skipped.items()},
+            "n_tracks_resampled": int(self.n_tracks_resampled),
+            "messages": list(self.messages),
+        }
+
+    def _skip_rows(self, reason: str, count: int, example: str) -> None:
+        if count <= 0:
+            return
+        if reason not in self.n_rows_skipped:
+            self.messages.append(f"skipped rows ({reason}), first: {example}")
+        self.n_rows_skipped[reason] = self.n_rows_skipped.get(reason, 0) + int(count)
+
+    def _skip_track(self, reason: str) -> None:
+        self.n_tracks_skipped[reason] = self.n_tracks_skipped.get(reason, 0) + 1
+
+
+def bundled_log_paths() -> list[Path]:
+    """Return the bundled logs: NGSIM dev set and the comma2k19 I-280 minute.
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``[ngsim_dev.csv.gz, comma2k19_i280.csv]`` inside the installed ``mplib.data``.
+    """
+    root = resources.files("mplib.data")
+    return [Path(str(root.joinpath(name))) for name in ("ngsim_dev.csv.gz", "comma2k19_i280.csv")]
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass
+class _FileRows:
+    """Parsed rows of one file (after row-level validation)."""
+
+    path: str
+    keys: list[tuple[str, str, str]]
+    lines: NDArray[np.int64]      # (m,) 1-based line number of each row
+    values: NDArray[np.float64]   # (m, 5) t, x, y, heading, speed
+
+
+def _read_text(path: str) -> str:
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except IsADirectoryError as exc:
+        raise DataError("is a directory, not a log file", path=path) from exc
+    except FileNotFoundError as exc:
+        raise DataError("no such file", path=path) from exc
+    except OSError as exc:
+        raise DataError(f"cannot read file ({exc.strerror or exc})", path=path) from exc
+    if raw[:2] == _GZIP_MAGIC or path.endswith(".gz"):
+        try:
+            raw = gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as exc:
+            raise DataError(f"unreadable gzip file ({exc})", path=path) from exc
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise DataError("not UTF-8 text", path=path, row=line) from exc
+
+
+def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows:
+    text = _read_text(path)
+    if not text.strip():
+        raise DataError("empty file (no header, no rows)", path=path)
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    fast = '"' not in text and "\r" not in text  # then every row is one physical line
+    rows: list[list[str]] = []
+    data: list[str] = []
+    lines: list[int] = []
+    if fast:
+        phys = text.split("\n")
+        header = phys[0].split(",") if phys[0] else []
+        lines = [i for i, ln in enumerate(phys[1:], start=2) if ln]
+        data = [phys[i - 1] for i in lines]
+        lens = np.fromiter((ln.count(",") + 1 for ln in data), dtype=np.int64, count=len(data))
+    else:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        try:
+            header = next(reader, [])
+            for row in reader:
+                if row:
+                    rows.append(row)
+                    lines.append(reader.line_num)
+        except csv.Error as exc:
+            raise DataError(f"malformed CSV ({exc})", path=path, row=reader.line_num + 1) from exc
+        lens = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    names = [h.strip() for h in header]
+    missing = [c for c in COLUMNS if c not in names]
+    if missing:
+        raise DataError(f"missing column(s) {', '.join(missing)} in header "
+                        f"(expected {','.join(COLUMNS)})", path=path, row=1)
+    dup = sorted({c for c in COLUMNS if names.count(c) > 1})
+    if dup:
+        raise DataError(f"duplicated column(s) {', '.join(dup)} in header", path=path, row=1)
+    if not lines:
+        raise DataError("no data rows after the header", path=path)
+    report.n_rows += len(lines)
+    idx = [names.index(c) for c in COLUMNS]
+    n_fields = len(names)
+    line_arr = np.asarray(lines, dtype=np.int64)
+
+    # Wrong field count: one bad row would break the column split below.
+    good_len = lens == n_fields
+    if not good_len.all():
+        first = int(np.flatnonzero(~good_len)[0])
+        msg = f"expected {n_fields} fields, got {int(lens[first])}"
+        if not skip_bad_rows:
+            raise DataError(msg, path=path, row=lines[first])
+        report._skip_rows("wrong number of fields", int((~good_len).sum()),
+                          f"{path}, row {lines[first]}: {msg}")
+        keep_idx = np.flatnonzero(good_len).tolist()
+        if fast:
+            data = [data[i] for i in keep_idx]
+        else:
+            rows = [rows[i] for i in keep_idx]
+        line_arr = line_arr[good_len]
+    n_rows = int(line_arr.shape[0])
+    if n_rows == 0:
+        return _FileRows(path, [], line_arr, np.empty((0, 5)))
+    cols: list[Sequence[str]]
+    if fast:
+        flat = ",".join(data).split(",")
+        cols = [flat[j::n_fields] for j in range(n_fields)]
+    else:
+        cols = list(zip(*rows, strict=True))
+    bad = np.zeros(n_rows, dtype=bool)
+    values = np.empty((n_rows, 5))
+    # (mask, reason, message) per problem, for the strict error / the skip report
+    problems: list[tuple[NDArray[np.bool_], str, str]] = []
+    for j, name in enumerate(_NUM_COLUMNS):
+        col = cols[idx[3 + j]]
+        try:
+            arr = np.array(col, dtype=np.float64)
+            nonnum = np.zeros(len(col), dtype=bool)
+        except ValueError:
+            arr = np.empty(len(col))
+            nonnum = np.zeros(len(col), dtype=bool)
+            for i, s in enumerate(col):
+                try:
+                    arr[i] = float(s)
+                except ValueError:
+                    arr[i] = np.nan
+                    nonnum[i] = True
+        if nonnum.any():
+            k = int(np.flatnonzero(nonnum)[0])
+            problems.append((nonnum, "non-numeric value", f"{name}: non-numeric value {col[k]!r}"))
+        nonfin = ~nonnum & ~np.isfinite(arr)
+        if nonfin.any():
+            k = int(np.flatnonzero(nonfin)[0])
+            problems.append((nonfin, "NaN or inf value", f"{name}: value {col[k]!r} is not finite"))
+        if name == "speed_mps":
+            neg = np.isfinite(arr) & (arr < 0)
+            if neg.any():
+                k = int(np.flatnonzero(neg)[0])
+                problems.append((neg, "negative speed", f"{name}: negative speed {col[k]!r}"))
+        values[:, j] = arr
+    key_cols = [cols[i] for i in idx[:3]]
+    for name, col in zip(_KEY_COLUMNS, key_cols, strict=True):
+        if all(u.strip() for u in set(col)):
+            continue
+        empty = np.fromiter((not s.strip() for s in col), dtype=bool, count=len(col))
+        if empty.any():
+            problems.append((empty, "empty key field", f"{name}: empty value"))
+
+    if problems:
+        firsts = [int(np.flatnonzero(m)[0]) for m, _, _ in problems]
+        if not skip_bad_rows:
+            p = int(np.argmin(firsts))
+            raise DataError(problems[p][2], path=path, row=int(line_arr[firsts[p]]))
+        for mask, reason, msg in problems:
+            newly = mask & ~bad  # count each row once, under its first problem
+            if newly.any():
+                k = int(np.flatnonzero(newly)[0])
+                report._skip_rows(reason, int(newly.sum()), f"{path}, row {int(line_arr[k])}: {msg}")
+            bad |= mask
+    keep = ~bad
+    keys = list(zip(*key_cols, strict=True))
+    if bad.any():
+        keys = [k for k, ok in zip(keys, keep, strict=True) if ok]
+    return _FileRows(path, keys, line_arr[keep], values[keep])
+
+
+# --------------------------------------------------------------------------- tracks
+
+
+def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Wrap angles outside [-π, π] into [-π, π); leave the others bit-exact."""
+    out = np.asarray(a, dtype=np.float64).copy()
+    outside = np.abs(out) > _PI
+    out[outside] = (out[outside] + _PI) % (2.0 * _PI) - _PI
+    return out
+
+
+def _hold_and_unwrap(heading: NDArray[np.float64], speed: NDArray[np.float64],
+                     stop_speed: float) -> NDArray[np.float64]:
+    """Hold the heading while stopped (before unwrapping, so noise cannot add turns)."""
+    h = _wrap(heading)
+    moving = speed >= stop_speed
+    if not moving.all():
+        if moving.any():
+            idx = np.where(moving, np.arange(h.shape[0]), -1)
+            np.maximum.accumulate(idx, out=idx)
+            idx[idx < 0] = int(np.flatnonzero(moving)[0])
+            h = h[idx]
+        else:
+            h = np.full_like(h, h[0])
+    d = np.diff(h)
+    if np.all(np.abs(d) < _PI):
+        return h  # nothing to unwrap (the common case; np.unwrap is the slow path)
+    return np.unwrap(h)
+
+
+def _build(location: str, scenario: str, track_id: str, source: str, t: NDArray[np.float64],
+           x: NDArray[np.float64], y: NDArray[np.float64], heading: NDArray[np.float64],
+           speed: NDArray[np.float64], stop_speed: float) -> Track:
+    """Make a track from validated, strictly increasing samples (n >= 2)."""
+    h = _hold_and_unwrap(heading, speed, stop_speed)
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(t)
+    srt = np.sort(steps)
+    mid = srt.shape[0] // 2
+    dt = float(srt[mid] if srt.shape[0] % 2 else 0.5 * (srt[mid - 1] + srt[mid]))  # median
+    if not (np.isfinite(dt) and dt > 0 and np.all(np.isfinite(steps))):
+        raise DataError(f"track {location}/{scenario}/{track_id}: time stamps out of range",
+                        path=source, field="t_s")
+    resampled = bool(np.any(np.abs(steps - dt) > DT_TOLERANCE * dt))
+    if resampled:
+        gap = float(steps.max())
+        if gap > MAX_GAP_STEPS * dt:
+            raise DataError(f"track {location}/{scenario}/{track_id}: time gap of {gap:g} s is more than "
+                            f"{MAX_GAP_STEPS} steps of {dt:g} s", path=source, field="t_s")
+        m = int(math.floor((t[-1] - t[0]) / dt * (1.0 + 1e-9))) + 1
+        tn = t[0] + dt * np.arange(m)
+        x, y = np.interp(tn, t, x), np.interp(tn, t, y)
+        h, speed = np.interp(tn, t, h), np.interp(tn, t, speed)
+        t = tn
+    return Track(location=location, scenario=scenario, track_id=track_id, source=source,
+                 t=np.ascontiguousarray(t, dtype=np.float64), x=np.ascontiguousarray(x, dtype=np.float64),
+                 y=np.ascontiguousarray(y, dtype=np.float64), heading=np.ascontiguousarray(h),
+                 speed=np.ascontiguousarray(speed, dtype=np.float64), dt=dt, resampled=resampled)
+
+
+def make_track(location: str, scenario: str, track_id: str, t: ArrayLike, x: ArrayLike, y: ArrayLike,
+               heading: ArrayLike, speed: ArrayLike, source: str = "<memory>", *,
+               stop_speed_mps: float = STOP_SPEED_MPS) -> Track:
+    """Build a :class:`Track` from arrays, applying the loader's conventions.
+
+    The heading is wrapped, held while stopped and unwrapped; a non-uniform step is
+    resampled to the median step, exactly as :func:`load_logs` does.
+
+    Parameters
+    ----------
+    location, scenario, track_id : str
+        The track's key.
+    t : array_like of shape (n,)
+        Time [s], strictly increasing, n >= 2.
+    x, y : array_like of shape (n,)
+        Position [m].
+    heading : array_like of shape (n,)
+        Course angle [rad], wrapped or not.
+    speed : array_like of shape (n,)
+        Speed [m/s], non-negative.
+    source : str, optional
+        Where the samples came from.
+    stop_speed_mps : float, optional
+        Heading hold threshold [m/s].
+
+    Returns
+    -------
+    Track
+
+    Raises
+    ------
+    DataError
+        Wrong shapes, non-finite values, negative speed, time not strictly increasing.
+    """
+    arrays = {}
+    for name, a in (("t_s", t), ("x_m", x), ("y_m", y), ("heading_rad", heading), ("speed_mps", speed)):
+        try:
+            arr = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"not numeric ({exc})", path=source, field=name) from exc
+        if arr.ndim != 1:
+            raise DataError(f"must be 1-D, got shape {arr.shape}", path=source, field=name)
+        if not np.all(np.isfinite(arr)):
+            raise DataError("contains NaN or inf", path=source, field=name)
+        arrays[name] = arr
+    n = arrays["t_s"].shape[0]
+    for name, arr in arrays.items():
+        if arr.shape[0] != n:
+            raise DataError(f"has {arr.shape[0]} samples, t_s has {n}", path=source, field=name)
+    if n < 2:
+        raise DataError(f"a track needs at least 2 samples, got {n}", path=source, field="t_s")
+    if np.any(arrays["speed_mps"] < 0):
+        raise DataError("negative speed", path=source, field="speed_mps")
+    if np.any(np.diff(arrays["t_s"]) <= 0):
+        raise DataError("time not strictly increasing", path=source, field="t_s")
+    if not (isinstance(stop_speed_mps, (int, float)) and stop_speed_mps >= 0):
+        raise ParameterError(f"The 'stop_speed_mps' parameter of make_track must be a float >= 0. "
+                             f"Got {stop_speed_mps!r} instead.")
+    return _build(str(location), str(scenario), str(track_id), source, arrays["t_s"], arrays["x_m"],
+                  arrays["y_m"], arrays["heading_rad"], arrays["speed_mps"], float(stop_speed_mps))
+
+
+def load_logs(paths: Sequence[str | PathLike[str]] | None = None, *, skip_bad_rows: bool = False,
+              min_duration_s: float = 2.0,
+              stop_speed_mps: float = STOP_SPEED_MPS) -> tuple[list[Track], LoadReport]:
+    """Load and validate trajectory logs; group rows into tracks.
+
+    Parameters
+    ----------
+    paths : sequence of str or path-like, optional
+        CSV or gzip CSV files in the log schema; ``None`` loads :func:`bundled_log_paths`.
+        Rows of one key in several files form one track (file order).
+    skip_bad_rows : bool, optional
+        Drop bad rows and count them by reason instead of raising. Duplicated
+        timestamps keep the first row; rows going back in time are dropped. A track
+        with a time gap over :data:`MAX_GAP_STEPS` steps is skipped.
+    min_duration_s : float, optional
+        Tracks shorter than this [s] (``t[-1] - t[0]``, after resampling) or with fewer
+        than 3 samples are skipped and counted in ``report.n_tracks_skipped``.
+    stop_speed_mps : float, optional
+        Heading hold threshold [m/s].
+
+    Returns
+    -------
+    tracks : list of Track
+        In order of first appearance.
+    report : LoadReport
+
+    Raises
+    ------
+    DataError
+        On the first problem (strict mode), naming file and row or field.
+    """
+    if isinstance(min_duration_s, bool) or not isinstance(min_duration_s, (int, float)) \
+            or not (min_duration_s >= 0 and math.isfinite(min_duration_s)):
+        raise ParameterError(f"The 'min_duration_s' parameter of load_logs must be a finite float >= 0. "
+                             f"Got {min_duration_s!r} instead.")
+    if not (isinstance(stop_speed_mps, (int, float)) and stop_speed_mps >= 0):
+        raise ParameterError(f"The 'stop_speed_mps' parameter of load_logs must be a float >= 0. "
+                             f"Got {stop_speed_mps!r} instead.")
+    if paths is None:
+        paths = bundled_log_paths()
+    if isinstance(paths, (str, PathLike)):
+        paths = [paths]
+    report = LoadReport()
+    parsed: list[_FileRows] = []
+    for p in paths:
+        path = os.fspath(p)
+        report.files.append(path)
+        parsed.append(_parse_file(path, skip_bad_rows, report))
+
+    # Group rows by key across files, in order of first appearance.
+    codes_d: dict[tuple[str, str, str], int] = {}
+    codes = np.fromiter((codes_d.setdefault(k, len(codes_d)) for fr in parsed for k in fr.keys),
+                        dtype=np.int64)
+    if codes.size == 0:
+        return [], report
+    values = np.concatenate([fr.values for fr in parsed])
+    lines = np.concatenate([fr.lines for fr in parsed])
+    file_of = np.concatenate([np.full(len(fr.keys), i, dtype=np.int64) for i, fr in enumerate(parsed)])
+    order = np.argsort(codes, kind="stable")
+    codes, values, lines, file_of = codes[order], values[order], lines[order], file_of[order]
+    t_all = values[:, 0]
+    same = codes[1:] == codes[:-1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        step = t_all[1:] - t_all[:-1]
+    back = np.flatnonzero(same & (step <= 0)) + 1  # rows not after their predecessor
+    keys = list(codes_d)
+    keep = np.ones(codes.shape[0], dtype=bool)
+    if back.size:
+        if not skip_bad_rows:
+            # report the earliest offending row in file order
+            k = int(back[np.lexsort((lines[back], file_of[back]))[0]])
+            loc, scen, tid = keys[codes[k]]
+            prev = f"row {int(lines[k - 1])}" + ("" if file_of[k - 1] == file_of[k]
+                                                 else f" of {parsed[file_of[k - 1]].path}")
+            if step[k - 1] == 0:
+                msg = f"duplicated timestamp t_s={t_all[k]:g} in track {loc}/{scen}/{tid} (also at {prev})"
+            else:
+                msg = (f"time not strictly increasing in track {loc}/{scen}/{tid}: t_s={t_all[k]:g} "
+                       f"after t_s={t_all[k - 1]:g} at {prev}")
+            raise DataError(msg, path=parsed[file_of[k]].path, row=int(lines[k]), field="t_s")
+        starts = np.flatnonzero(np.r_[True, ~same])
+        ends = np.r_[starts[1:], codes.shape[0]]
+        for g in np.unique(codes[back]):
+            a = int(starts[np.searchsorted(codes[starts], g)])
+            b = int(ends[np.searchsorted(codes[starts], g)])
+            tt = t_all[a:b]
+            prev_max = np.maximum.accumulate(tt)[:-1]
+            dup = np.r_[False, tt[1:] == prev_max]
+            old = np.r_[False, tt[1:] < prev_max]
+            for mask, reason in ((dup, "duplicated timestamp"), (old, "time not increasing")):
+                if mask.any():
+                    k = a + int(np.flatnonzero(mask)[0])
+                    report._skip_rows(reason, int(mask.sum()),
+                                      f"{parsed[file_of[k]].path}, row {int(lines[k])}: t_s={t_all[k]:g}")
+            keep[a:b] &= ~(dup | old)
+        codes, values, lines, file_of = codes[keep], values[keep], lines[keep], file_of[keep]
+
+    starts = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
+    ends = np.r_[starts[1:], codes.shape[0]]
+    tracks: list[Track] = []
+    short_reason = f"shorter than {min_duration_s:g} s"
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        loc, scen, tid = keys[codes[a]]
+        if b - a < MIN_SAMPLES:
+            report._skip_track(f"fewer than {MIN_SAMPLES} samples")
+            continue
+        files = sorted(set(file_of[a:b].tolist()))
+        source = os.pathsep.join(parsed[i].path for i in files)
+        v = values[a:b]
+        try:
+            tr = _build(loc, scen, tid, source, v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4],
+                        float(stop_speed_mps))
+        except DataError:
+            if not skip_bad_rows:
+                raise
+            report._skip_track(f"time gap over {MAX_GAP_STEPS} steps")
+            continue
+        if tr.n < MIN_SAMPLES:
+            report._skip_track(f"fewer than {MIN_SAMPLES} samples")
+            continue
+        if tr.duration < min_duration_s - 1e-9:
+            report._skip_track(short_reason)
+            continue
+        if tr.resampled:
+            report.n_tracks_resampled += 1
+            if report.n_tracks_resampled <= 10:
+                report.messages.append(f"resampled track {loc}/{scen}/{tid} to a uniform step of "
+                                       f"{tr.dt:g} s ({source})")
+        tracks.append(tr)
+    report.n_tracks = len(tracks)
+    return tracks, report
+
+
+# --------------------------------------------------------------------------- observations, writing
+
+
+def observations(track: Track) -> NDArray[np.float64]:
+    """Observation sequence o(t) = [Δθ(t), v(t)] of a track.
+
+    Parameters
+    ----------
+    track : Track
+
+    Returns
+    -------
+    ndarray of shape (n, 2)
+        Column 0: Δθ(t) = θ(t) − θ(t−1) [rad per step], Δθ(0) = 0; column 1: v(t) [m/s].
+    """
+    obs = np.empty((track.n, 2))
+    obs[0, 0] = 0.0
+    obs[1:, 0] = np.diff(track.heading)
+    obs[:, 1] = track.speed
+    return obs
+
+
+def write_log(path: str | PathLike[str], tracks: Sequence[Track]) -> None:
+    """Write tracks in the log schema (gzip when the name ends in ``.gz``).
+
+    Headings are written wrapped to [-π, π) as the schema says; floats use Python's
+    shortest round-trip representation, so :func:`load_logs` reads the same values back.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Output file; parent folders are created.
+    tracks : sequence of Track
+    """
+    p = Path(os.fspath(path))
+    p.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for tr in tracks:
+        h = _wrap(tr.heading)
+        cols = [a.tolist() for a in (tr.t, tr.x, tr.y, h, tr.speed)]
+        w.writerows([tr.location, tr.scenario, tr.track_id, *map(repr, r)] for r in zip(*cols, strict=True))
+    data = buf.getvalue().encode("utf-8")
+    if p.name.endswith(".gz"):
+        data = gzip.compress(data, compresslevel=6, mtime=0)
+    p.write_bytes(data)

@@ -1,0 +1,126 @@
+"""Configuration of the motion-primitive planner: every weight and limit in one frozen dataclass.
+
+All quantities are SI: metres, seconds, radians. Cost weights are dimensionless multipliers of cost
+terms whose units are given beside each weight; the terms are defined in :mod:`planner._costs`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from mplib.errors import ParameterError
+
+__all__ = ["PlannerConfig"]
+
+
+def _check_range(name: str, value: object, low: float, high: float, *, integer: bool = False,
+                 low_open: bool = False) -> None:
+    kind = "an int" if integer else "a float"
+    ok = isinstance(value, int) and not isinstance(value, bool) if integer else (
+        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(float(value)))
+    if ok:
+        v = float(value)  # type: ignore[arg-type]
+        ok = (low < v if low_open else low <= v) and v <= high
+    if not ok:
+        bracket = "(" if low_open else "["
+        raise ParameterError(
+            f"The '{name}' parameter of PlannerConfig must be {kind} in {bracket}{low}, {high}]. "
+            f"Got {value!r} instead."
+        )
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Weights and limits of :class:`planner.PrimitivePlanner`.
+
+    The search is a bounded beam search over sequences of retargeted primitives (see
+    :mod:`planner._search`); each edge is one primitive rolled out to a goal ``(Δθ, Δv)`` and a
+    duration ``T`` taken from a grid inside that primitive's training ranges.
+
+    Raises
+    ------
+    ParameterError
+        If a field is out of its documented range.
+    """
+
+    # --- search -------------------------------------------------------------------------------
+    horizon_s: float = 5.0  # [s] plans are expanded until their end time reaches this
+    replan_period_s: float = 0.4  # [s] closed loop executes this much of each plan, then replans
+    dt: float = 0.1  # [s] rollout / collision-check time step
+    max_depth: int = 3  # [-] maximum number of primitives in a sequence
+    beam_width: int = 6  # [-] nodes kept per depth level
+    max_expansions: int = 8  # [-] node expansions per plan() call (root included)
+    max_primitives: int = 6  # [-] most applicable primitives (by log-prior) offered at a node
+    max_primitives_deep: int = 3  # [-] primitives offered at nodes below the root
+    n_goal_speed_deep: int = 2  # [-] speed-goal grid points below the root (plus the reference-speed goal)
+    n_goal_heading: int = 3  # [-] heading-goal grid points per primitive, within [goal_min, goal_max]
+    n_goal_speed: int = 3  # [-] speed-goal grid points per primitive, within [goal_min, goal_max]
+    n_duration: int = 2  # [-] duration grid points per primitive, within [duration_min, duration_max]
+    min_edge_s: float = 1.0  # [s] shortest edge duration offered (within each primitive's range)
+    max_edge_s: float = 3.0  # [s] longest edge duration offered (within each primitive's range)
+    lane_aligned_goals: bool = True  # also offer Δθ that aligns the ego with each nearby lane
+    # --- limits -------------------------------------------------------------------------------
+    max_curvature: float = 0.2  # [1/m] |dθ/ds| limit (hard)
+    max_lat_acc: float = 5.0  # [m/s^2] |v dθ/dt| limit (hard)
+    comfort_lat_acc: float = 2.5  # [m/s^2] lateral acceleration used for the curve speed profile
+    comfort_decel: float = 2.0  # [m/s^2] deceleration used to anticipate slow-downs along the road
+    emergency_decel: float = 6.0  # [m/s^2] braking of the emergency plan
+    target_speed: float = 30.0  # [m/s] desired speed (capped by lane speed limits if below)
+    respect_speed_limit: bool = True  # cap target speed at the lane speed limit
+    # --- safety -------------------------------------------------------------------------------
+    margin_long: float = 1.0  # [m] added to each vehicle's half-length in the collision check
+    margin_lat: float = 0.3  # [m] added to each vehicle's half-width in the collision check
+    margin_growth: float = 0.3  # [m/s] extra longitudinal margin per second of prediction time
+    offroad_margin: float = 0.0  # [m] tolerated excess of the ego centre beyond a lane edge
+    ttc_margin_s: float = 3.0  # [s] time-to-collision below which the TTC cost applies
+    headway_s: float = 1.0  # [s] time headway to a leader below which the TTC cost applies
+    perception_range: float = 150.0  # [m] other vehicles farther than this are ignored
+    # --- cost weights -------------------------------------------------------------------------
+    w_progress: float = 1.0  # per [m] of progress deficit vs. the reference speed
+    w_speed: float = 0.3  # per [(m/s)^2 s] squared deviation from the reference speed
+    w_lane_center: float = 2.0  # per [m^2] squared lateral offset from the nearest lane centre at node ends
+    w_lane_heading: float = 20.0  # per [rad^2] squared heading error to that lane at node ends
+    w_jerk: float = 0.02  # per [(m/s^3)^2 s] squared longitudinal jerk
+    w_lat_acc: float = 0.1  # per [(m/s^2)^2 s] squared lateral acceleration
+    w_ttc: float = 30.0  # per [s^2] squared TTC / headway shortfall
+    w_route: float = 10.0  # per [m^2] squared distance off the route's lanes at node ends
+    w_prior: float = 0.2  # per [nat] negative log-prior of the primitive at its start speed
+    w_lane_change: float = 0.5  # per lane change (node end on a different lane than its start)
+
+    def __post_init__(self) -> None:
+        ints = {"max_depth": (1, 10), "beam_width": (1, 1000), "max_expansions": (1, 10000),
+                "max_primitives": (1, 1000), "max_primitives_deep": (1, 1000), "n_goal_speed_deep": (1, 50),
+                "n_goal_heading": (1, 50), "n_goal_speed": (1, 50),
+                "n_duration": (1, 50)}
+        for name, (low, high) in ints.items():
+            _check_range(name, getattr(self, name), low, high, integer=True)
+        positive = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
+                    "max_lat_acc": 50.0, "comfort_lat_acc": 50.0, "comfort_decel": 20.0,
+                    "emergency_decel": 20.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
+                    "perception_range": 10000.0, "min_edge_s": 60.0, "max_edge_s": 60.0}
+        for name, high in positive.items():
+            _check_range(name, getattr(self, name), 0.0, high, low_open=True)
+        nonneg = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0, "offroad_margin": 20.0,
+                  "headway_s": 60.0}
+        for name, high in nonneg.items():
+            _check_range(name, getattr(self, name), 0.0, high)
+        for f in fields(self):
+            if f.name.startswith("w_"):
+                _check_range(f.name, getattr(self, f.name), 0.0, 1e6)
+            elif f.type in ("bool", bool) and not isinstance(getattr(self, f.name), bool):
+                raise ParameterError(
+                    f"The '{f.name}' parameter of PlannerConfig must be a bool. Got {getattr(self, f.name)!r}"
+                    " instead.")
+        if self.min_edge_s > self.max_edge_s:
+            raise ParameterError(
+                "The 'min_edge_s' parameter of PlannerConfig must not exceed max_edge_s "
+                f"({self.max_edge_s}). Got {self.min_edge_s!r} instead.")
+        if self.replan_period_s > self.horizon_s:
+            raise ParameterError(
+                "The 'replan_period_s' parameter of PlannerConfig must not exceed horizon_s "
+                f"({self.horizon_s}). Got {self.replan_period_s!r} instead.")
+        if self.dt > self.replan_period_s:
+            raise ParameterError(
+                "The 'dt' parameter of PlannerConfig must not exceed replan_period_s "
+                f"({self.replan_period_s}). Got {self.dt!r} instead.")

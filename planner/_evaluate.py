@@ -1,0 +1,358 @@
+"""Closed-loop evaluation of planners in highway-env.
+
+One episode: ``TrajectoryDriver.reset(seed)``, then repeatedly snapshot the scene
+(:meth:`WorldState.from_driver`), plan, and follow the plan for the replanning period, until highway-env
+terminates (crash, merge's end of road, intersection's arrival) or truncates (its ``duration``), or
+``max_episode_s`` passes (merge-v0 has no time limit). Policies:
+
+- ``"primitives"``: :class:`PrimitivePlanner` with the given library, replanning every
+  ``replan_period_s``;
+- ``"idle"``: :class:`IdlePlanner` (constant speed in lane), same period;
+- ``"idm"``: :class:`IDMPlanner` (highway-env's IDM/MOBIL drives the ego), replanning every frame.
+
+Metrics (the returned dictionary; time series are resampled to 0.1 s, the logs' step, before any
+derivative, and derivatives use the same Savitzky–Golay filter, 1.1 s window, as for the human logs):
+
+- ``collision_rate``, ``offroad_rate``: fraction of episodes with a crash / with the ego's centre off the
+  road after some frame;
+- ``success_rate``: fraction of episodes that ended by highway-env's own termination or time limit
+  (not ``max_episode_s``) without a crash — for intersection-v0 that is arriving or surviving the 13 s;
+  ``arrived_rate`` (intersection-v0 only): arrived at the destination;
+- ``mean_speed_mps``: time-average ego speed over all frames; ``distance_m``: mean distance per episode;
+- ``lane_changes``: mean number of changes of the ego's lane id within a road per episode;
+- ``plan_ms_p50``, ``plan_ms_p99``: wall time of snapshot + ``plan()`` per decision [ms];
+- ``jerk_p95`` [m/s³], ``lat_acc_p95`` [m/s²]: 95th percentiles of |jerk| and |v ω|;
+- ``min_ttc_s_p5``: 5th percentile over decisions of the smallest time-to-collision to a road user in
+  the ego's path (ahead and closing), capped at 100 s;
+- ``human_likeness``: mean over (lateral acceleration, jerk, acceleration = speed change per second) of
+  the 1-D Wasserstein distance between the ego's samples and the bundled NGSIM logs' samples, each
+  divided by the human standard deviation. 0 is human-like; lower is more human.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import savgol_filter
+from scipy.stats import wasserstein_distance
+
+from mplib.errors import ParameterError
+from planner._baselines import IdlePlanner, IDMPlanner, Planner
+from planner._config import PlannerConfig
+from planner._search import PrimitivePlanner
+from planner._world import WorldState
+
+__all__ = ["evaluate", "ENVS", "POLICIES", "comfort_samples", "human_samples", "human_likeness",
+           "make_policy"]
+
+FloatArray = NDArray[np.float64]
+
+ENVS: tuple[str, ...] = ("highway-fast-v0", "highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
+POLICIES: tuple[str, ...] = ("primitives", "idm", "idle")
+RESAMPLE_DT = 0.1  # [s] common step of ego and human time series
+_SG_WINDOW = 11  # samples (1.1 s at 0.1 s)
+TTC_CAP = 100.0  # [s]
+
+
+def comfort_samples(t: FloatArray, theta: FloatArray, v: FloatArray) -> dict[str, FloatArray]:
+    """Lateral acceleration, jerk and acceleration samples of one time series.
+
+    Parameters
+    ----------
+    t : ndarray of shape (n,)
+        Increasing times [s].
+    theta : ndarray of shape (n,)
+        Heading, unwrapped [rad].
+    v : ndarray of shape (n,)
+        Speed [m/s].
+
+    Returns
+    -------
+    dict
+        ``lat_acc`` [m/s²], ``jerk`` [m/s³], ``acc`` [m/s²], each of shape (m,), on a 0.1 s grid
+        (empty when the series is shorter than the filter window).
+    """
+    empty = {"lat_acc": np.zeros(0), "jerk": np.zeros(0), "acc": np.zeros(0)}
+    if t.shape[0] < 2 or t[-1] - t[0] < (_SG_WINDOW - 1) * RESAMPLE_DT:
+        return empty
+    grid = np.arange(t[0], t[-1] + 1e-9, RESAMPLE_DT)
+    th = np.interp(grid, t, np.unwrap(theta))
+    vv = np.interp(grid, t, v)
+    omega = savgol_filter(th, _SG_WINDOW, 2, deriv=1, delta=RESAMPLE_DT)
+    acc = savgol_filter(vv, _SG_WINDOW, 2, deriv=1, delta=RESAMPLE_DT)
+    jerk = savgol_filter(vv, _SG_WINDOW, 3, deriv=2, delta=RESAMPLE_DT)
+    return {"lat_acc": vv * omega, "jerk": jerk, "acc": acc}
+
+
+@functools.lru_cache(maxsize=1)
+def human_samples() -> dict[str, FloatArray]:
+    """Comfort samples of every NGSIM track of the bundled logs (cached).
+
+    Returns
+    -------
+    dict
+        Same keys as :func:`comfort_samples`, concatenated over tracks.
+    """
+    from mplib._logs import load_logs
+
+    tracks, _ = load_logs()
+    parts: dict[str, list[FloatArray]] = {"lat_acc": [], "jerk": [], "acc": []}
+    for tr in tracks:
+        if not tr.location.startswith("USA_"):
+            continue
+        s = comfort_samples(np.asarray(tr.t), np.asarray(tr.heading), np.asarray(tr.speed))
+        for k in parts:
+            parts[k].append(s[k])
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+
+
+def human_likeness(samples: dict[str, FloatArray]) -> float | None:
+    """Mean normalised Wasserstein-1 distance of comfort samples to the human logs.
+
+    Parameters
+    ----------
+    samples : dict
+        ``lat_acc``, ``jerk``, ``acc`` arrays (see :func:`comfort_samples`).
+
+    Returns
+    -------
+    float or None
+        Mean over the three of W1(ego, human) / std(human); None without samples.
+    """
+    human = human_samples()
+    dists = []
+    for key in ("lat_acc", "jerk", "acc"):
+        ego, hum = samples[key], human[key]
+        if ego.size == 0 or hum.size == 0:
+            return None
+        dists.append(float(wasserstein_distance(ego, hum)) / max(float(np.std(hum)), 1e-9))
+    return float(np.mean(dists))
+
+
+def make_policy(policy: str, library: Any, config: PlannerConfig) -> Planner:
+    """Instantiate a policy by name (see :data:`POLICIES`).
+
+    Parameters
+    ----------
+    policy : str
+        ``"primitives"``, ``"idm"`` or ``"idle"``.
+    library : MotionPrimitiveLibrary or None
+        Needed for ``"primitives"``.
+    config : PlannerConfig
+        Planner configuration.
+
+    Returns
+    -------
+    Planner
+
+    Raises
+    ------
+    ParameterError
+        For an unknown policy or a missing library.
+    """
+    if policy == "primitives":
+        if library is None:
+            raise ParameterError("The 'primitives' policy needs a library. Got None instead.")
+        return PrimitivePlanner(library, config)
+    if policy == "idle":
+        return IdlePlanner(config)
+    if policy == "idm":
+        return IDMPlanner()
+    raise ParameterError(f"The 'policy' parameter of evaluate must be one of {POLICIES}. Got {policy!r} instead.")
+
+
+def _min_ttc(state: WorldState) -> float:
+    """Smallest TTC to a road user ahead in the ego's path and closing in [s] (capped)."""
+    x, y, th, v = (float(c) for c in state.ego)
+    c, s = math.cos(th), math.sin(th)
+    best = TTC_CAP
+    for o in state.others:
+        dx, dy = float(o.state[0]) - x, float(o.state[1]) - y
+        lon, lat = dx * c + dy * s, -dx * s + dy * c
+        if lon <= 0 or abs(lat) > 0.5 * (state.ego_width + o.width):
+            continue
+        gap = lon - 0.5 * (state.ego_length + o.length)
+        closing = v - float(o.state[3]) * math.cos(float(o.state[2]) - th)
+        if closing > 1e-6:
+            best = min(best, max(gap, 0.0) / closing)
+    return best
+
+
+def _percentile(values: list[float] | FloatArray, q: float) -> float | None:
+    arr = np.asarray(values, dtype=float)
+    return float(np.percentile(arr, q)) if arr.size else None
+
+
+def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, seed: int = 0,
+             video: str | Path | None = None, progress: bool = True, *, config: PlannerConfig | None = None,
+             max_episode_s: float = 60.0, mode: str = "kinematic",
+             on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run a policy in closed loop for several seeded episodes and summarise.
+
+    Parameters
+    ----------
+    env_id : str
+        One of :data:`ENVS`.
+    policy : str
+        One of :data:`POLICIES`.
+    library : MotionPrimitiveLibrary, optional
+        The primitives (``"primitives"`` policy only).
+    episodes : int
+        Number of episodes; episode ``i`` uses seed ``seed + i``.
+    seed : int
+        First seed.
+    video : str or path-like, optional
+        Write the first episode as ``.gif`` / ``.mp4`` with the plans drawn on top.
+    progress : bool
+        Show a tqdm progress bar on stderr (only when stderr is a terminal).
+    config : PlannerConfig, optional
+        Planner configuration (defaults to ``PlannerConfig()``).
+    max_episode_s : float
+        Safety cap on episode length for envs without a time limit [s].
+    mode : {"kinematic", "dynamic"}
+        How the ego follows plans (see :class:`sim.TrajectoryDriver`).
+    on_episode : callable, optional
+        Called with each episode's summary dictionary (for logging long runs).
+
+    Returns
+    -------
+    dict
+        JSON-able summary (see the module docstring), with ``per_episode`` details.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown env or policy, or a non-positive number of episodes.
+    """
+    from sim import TrajectoryDriver
+
+    if env_id not in ENVS:
+        raise ParameterError(f"The 'env_id' parameter of evaluate must be one of {ENVS}. Got {env_id!r} instead.")
+    if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
+        raise ParameterError(f"The 'episodes' parameter of evaluate must be an int >= 1. Got {episodes!r} instead.")
+    if not (isinstance(seed, int) and not isinstance(seed, bool)):
+        raise ParameterError(f"The 'seed' parameter of evaluate must be an int. Got {seed!r} instead.")
+    cfg = config if config is not None else PlannerConfig()
+    planner = make_policy(policy, library, cfg)
+    render = "rgb_array" if video is not None else None
+    if video is not None:
+        from sim._video import ensure_headless
+
+        ensure_headless()
+    driver = TrajectoryDriver(env_id, mode=mode, render_mode=render)  # type: ignore[arg-type]
+    period = driver.dt_sim if policy == "idm" else cfg.replan_period_s
+    limit = min(driver.duration, max_episode_s) if math.isfinite(driver.duration) else max_episode_s
+
+    bar = None
+    if progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"{env_id} {policy}", file=sys.stderr, leave=False)
+    plan_ms: list[float] = []
+    ttcs: list[float] = []
+    comfort: dict[str, list[FloatArray]] = {"lat_acc": [], "jerk": [], "acc": []}
+    per_episode: list[dict[str, Any]] = []
+    total_time = 0.0
+    speed_integral = 0.0
+    frames: list[NDArray[np.uint8]] = []
+    for ep in range(episodes):
+        ep_seed = seed + ep
+        driver.reset(seed=ep_seed)
+        planner.reset()
+        record = video is not None and ep == 0
+        rows: list[FloatArray] = []
+        crashed = offroad = False
+        ended = False
+        lane_changes = 0
+        last_lane = tuple(driver.ego.lane_index)
+        n_emergency = 0
+        while driver.time < limit - 1e-9:
+            t0 = time.perf_counter()
+            state = WorldState.from_driver(driver)
+            traj = planner.plan(state)
+            plan_ms.append((time.perf_counter() - t0) * 1e3)
+            ttcs.append(_min_ttc(state))
+            if isinstance(planner, PrimitivePlanner) and planner.info.emergency:
+                n_emergency += 1
+            res = driver.follow(traj, period, record_frames=record)
+            if record and res.frames:
+                frames.extend(res.frames)
+            rows.append(res.executed if not rows else res.executed[1:])
+            crashed |= res.crashed
+            offroad |= res.offroad
+            lane = tuple(driver.ego.lane_index)
+            if lane[:2] == last_lane[:2] and lane[2] != last_lane[2]:
+                lane_changes += 1
+            last_lane = lane
+            if res.crashed or res.terminated or res.truncated:
+                ended = res.terminated or res.truncated
+                break
+        ex = np.concatenate(rows)
+        dur = float(ex[-1, 0] - ex[0, 0])
+        dist = float(np.sum(np.hypot(np.diff(ex[:, 1]), np.diff(ex[:, 2]))))
+        # time-average speed (trapezoid), crash frames included
+        if ex.shape[0] > 1:
+            speed_integral += float(np.sum(0.5 * (ex[1:, 4] + ex[:-1, 4]) * np.diff(ex[:, 0])))
+            total_time += dur
+        ok = ex if not crashed else ex[:-1]
+        samples = comfort_samples(ok[:, 0], ok[:, 3], ok[:, 4])
+        for k in comfort:
+            comfort[k].append(samples[k])
+        arrived = None
+        env = driver.unwrapped
+        if hasattr(env, "has_arrived"):
+            arrived = bool(env.has_arrived(driver.ego))
+        summary = {"seed": ep_seed, "crashed": bool(crashed), "offroad": bool(offroad),
+                   "success": bool(ended and not crashed), "arrived": arrived, "duration_s": dur,
+                   "distance_m": dist, "mean_speed_mps": dist / dur if dur > 0 else 0.0,
+                   "lane_changes": lane_changes, "emergency_plans": n_emergency}
+        per_episode.append(summary)
+        if on_episode is not None:
+            on_episode(summary)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    driver.close()
+    if video is not None and frames:
+        from sim._video import save_video
+
+        save_video(video, frames, fps=float(driver.simulation_frequency))
+    all_samples = {k: np.concatenate(v) if v else np.zeros(0) for k, v in comfort.items()}
+    n = len(per_episode)
+    arrived_list = [e["arrived"] for e in per_episode if e["arrived"] is not None]
+    return {
+        "env": env_id,
+        "policy": policy,
+        "episodes": n,
+        "seed": seed,
+        "collision_rate": sum(e["crashed"] for e in per_episode) / n,
+        "offroad_rate": sum(e["offroad"] for e in per_episode) / n,
+        "success_rate": sum(e["success"] for e in per_episode) / n,
+        "arrived_rate": (sum(arrived_list) / len(arrived_list)) if arrived_list else None,
+        "mean_speed_mps": speed_integral / total_time if total_time > 0 else 0.0,
+        "distance_m": statistics.fmean(e["distance_m"] for e in per_episode),
+        "lane_changes": statistics.fmean(e["lane_changes"] for e in per_episode),
+        "plan_ms_p50": _percentile(plan_ms, 50),
+        "plan_ms_p99": _percentile(plan_ms, 99),
+        "decisions": len(plan_ms),
+        "jerk_p95": _percentile(np.abs(all_samples["jerk"]), 95),
+        "lat_acc_p95": _percentile(np.abs(all_samples["lat_acc"]), 95),
+        "min_ttc_s_p5": _percentile(ttcs, 5),
+        "human_likeness": human_likeness(all_samples),
+        "emergency_rate": (sum(e["emergency_plans"] for e in per_episode) / max(len(plan_ms), 1))
+        if policy == "primitives" else None,
+        "replan_period_s": period,
+        "config": asdict(cfg) if policy != "idm" else None,
+        "per_episode": per_episode,
+    }

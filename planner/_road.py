@@ -1,0 +1,394 @@
+"""Vectorised lane geometry on highway-env roads, and the ego's reference path.
+
+highway-env's lanes answer one point at a time (``lane.local_coordinates(position)``). The planner asks
+about thousands of candidate states per decision, so this module re-implements, as array functions, the
+exact formulas of highway-env 1.12's :class:`StraightLane`, :class:`SineLane` and :class:`CircularLane`
+(``local_coordinates``, ``position``, ``heading_at``), falling back to a per-point loop for any other lane
+class. A test checks them against highway-env point by point.
+
+The *reference path* is the centre line of the lane the ego is in, continued along its route (or, without
+a route, along ``RoadNetwork.next_lane``), sampled every ``spacing`` metres. It carries a reference-speed
+profile: the target speed, capped by each lane's speed limit and by a comfortable lateral acceleration in
+curves (v ≤ sqrt(a_lat / κ)), then propagated backwards with a comfortable deceleration so that the
+planner slows down *before* a curve or the end of the road, not in it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+from highway_env.road.road import RoadNetwork
+from numpy.typing import NDArray
+
+__all__ = [
+    "lane_local",
+    "lane_position",
+    "lane_heading",
+    "ReferencePath",
+    "reference_path",
+    "nearby_lanes",
+    "wrap_to_pi",
+]
+
+LaneIndex = tuple[str, str, int]
+FloatArray = NDArray[np.float64]
+
+
+def wrap_to_pi(angle: FloatArray | float) -> FloatArray:
+    """Wrap angles to ``[-π, π)``.
+
+    Parameters
+    ----------
+    angle : ndarray of any shape or float
+        Angles [rad].
+
+    Returns
+    -------
+    ndarray of the same shape
+        Wrapped angles [rad].
+    """
+    return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
+
+
+def lane_local(lane: AbstractLane, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Lane coordinates of world points, vectorised ``lane.local_coordinates``.
+
+    Parameters
+    ----------
+    lane : highway_env.road.lane.AbstractLane
+        The lane.
+    points : ndarray of shape (..., 2)
+        World positions [m].
+
+    Returns
+    -------
+    s, r : ndarray of shape (...)
+        Longitudinal and lateral lane coordinates [m] (lateral positive to the left of a straight lane,
+        highway-env's sign convention for the other lane types).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if isinstance(lane, StraightLane):  # SineLane is a StraightLane
+        d = p - lane.start
+        s = d @ lane.direction
+        r = d @ lane.direction_lateral
+        if isinstance(lane, SineLane):
+            r = r - lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        return s, r
+    if isinstance(lane, CircularLane):
+        d = p - lane.center
+        phi = np.arctan2(d[..., 1], d[..., 0])
+        phi = lane.start_phase + wrap_to_pi(phi - lane.start_phase)
+        rad = np.hypot(d[..., 0], d[..., 1])
+        return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (lane.radius - rad)
+    flat = p.reshape(-1, 2)
+    out = np.array([lane.local_coordinates(q) for q in flat], dtype=np.float64).reshape(*p.shape[:-1], 2)
+    return out[..., 0], out[..., 1]
+
+
+def lane_position(lane: AbstractLane, s: FloatArray, r: FloatArray | float = 0.0) -> FloatArray:
+    """World positions of lane coordinates, vectorised ``lane.position``.
+
+    Parameters
+    ----------
+    lane : highway_env.road.lane.AbstractLane
+        The lane.
+    s : ndarray of shape (...)
+        Longitudinal lane coordinates [m].
+    r : ndarray of shape (...) or float
+        Lateral lane coordinates [m].
+
+    Returns
+    -------
+    ndarray of shape (..., 2)
+        World positions [m].
+    """
+    s = np.asarray(s, dtype=np.float64)
+    r = np.broadcast_to(np.asarray(r, dtype=np.float64), s.shape)
+    if isinstance(lane, StraightLane):
+        if isinstance(lane, SineLane):
+            r = r + lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        return lane.start + s[..., None] * lane.direction + r[..., None] * lane.direction_lateral
+    if isinstance(lane, CircularLane):
+        phi = lane.direction * s / lane.radius + lane.start_phase
+        rad = lane.radius - r * lane.direction
+        return lane.center + np.stack([rad * np.cos(phi), rad * np.sin(phi)], axis=-1)
+    flat_s, flat_r = s.ravel(), r.ravel()
+    out = np.array([lane.position(a, b) for a, b in zip(flat_s, flat_r, strict=True)], dtype=np.float64)
+    return out.reshape(*s.shape, 2)
+
+
+def lane_heading(lane: AbstractLane, s: FloatArray) -> FloatArray:
+    """Lane heading at longitudinal coordinates, vectorised ``lane.heading_at``.
+
+    Parameters
+    ----------
+    lane : highway_env.road.lane.AbstractLane
+        The lane.
+    s : ndarray of shape (...)
+        Longitudinal lane coordinates [m].
+
+    Returns
+    -------
+    ndarray of shape (...)
+        Heading [rad], not wrapped.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    if isinstance(lane, StraightLane):
+        h = np.full(s.shape, float(lane.heading))
+        if isinstance(lane, SineLane):
+            h = h + np.arctan(lane.amplitude * lane.pulsation * np.cos(lane.pulsation * s + lane.phase))
+        return h
+    if isinstance(lane, CircularLane):
+        return lane.direction * s / lane.radius + lane.start_phase + np.pi / 2 * lane.direction
+    return np.array([lane.heading_at(a) for a in s.ravel()], dtype=np.float64).reshape(s.shape)
+
+
+def nearby_lanes(network: RoadNetwork, position: FloatArray, radius: float) -> list[tuple[LaneIndex, AbstractLane]]:
+    """Lanes of a network that pass within ``radius`` of a position.
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network.
+    position : ndarray of shape (2,)
+        World position [m].
+    radius : float
+        Search radius [m].
+
+    Returns
+    -------
+    list of (lane index, lane)
+        In the network's (deterministic) order.
+    """
+    out = []
+    for index, lane in network.lanes_dict().items():
+        s, r = lane_local(lane, np.asarray(position, dtype=np.float64))
+        s_f, r_f = float(s), float(r)
+        # L1 distance to the lane's centre-line segment, as in AbstractLane.distance
+        dist = abs(r_f) + max(s_f - lane.length, 0.0) + max(-s_f, 0.0)
+        if dist <= radius:
+            out.append((index, lane))
+    return out
+
+
+@dataclass(frozen=True)
+class ReferencePath:
+    """Sampled centre line the ego follows, with its reference speed.
+
+    Attributes
+    ----------
+    points : ndarray of shape (K, 2)
+        Centre-line samples [m].
+    s : ndarray of shape (K,)
+        Arc length at each sample [m], ``s[0] = 0`` at the first sample (behind the ego).
+    heading : ndarray of shape (K,)
+        Centre-line heading [rad], unwrapped along the path.
+    v_ref : ndarray of shape (K,)
+        Reference speed [m/s] (target, speed limits, curves, end of road).
+    lane_indices : list of lane index
+        The lanes the path runs through, in order.
+    s_ego : float
+        Arc length of the ego's projection [m].
+    """
+
+    points: FloatArray
+    s: FloatArray
+    heading: FloatArray
+    v_ref: FloatArray
+    lane_indices: list[LaneIndex]
+    s_ego: float
+
+    def project(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Project world points onto the path.
+
+        Parameters
+        ----------
+        xy : ndarray of shape (P, 2)
+            World positions [m].
+
+        Returns
+        -------
+        s : ndarray of shape (P,)
+            Arc length of the closest path point [m] (clamped to the path).
+        lateral : ndarray of shape (P,)
+            Signed lateral distance, positive to the left of the path [m].
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        pts = self.points
+        n_seg = pts.shape[0] - 1
+        d2 = (xy[:, 0:1] - pts[None, :, 0]) ** 2 + (xy[:, 1:2] - pts[None, :, 1]) ** 2  # (P, K)
+        k = np.argmin(d2, axis=1)
+        best_s = np.zeros(xy.shape[0])
+        best_lat = np.zeros(xy.shape[0])
+        best_d = np.full(xy.shape[0], np.inf)
+        for cand in (np.clip(k - 1, 0, n_seg - 1), np.clip(k, 0, n_seg - 1)):  # the two segments at the vertex
+            a = pts[cand]
+            seg = pts[cand + 1] - a
+            seg_len2 = np.maximum(np.sum(seg**2, axis=1), 1e-12)
+            d = xy - a
+            u = np.clip(np.sum(d * seg, axis=1) / seg_len2, 0.0, 1.0)
+            foot = a + u[:, None] * seg
+            dist = np.hypot(*(xy - foot).T)
+            cross = seg[:, 0] * d[:, 1] - seg[:, 1] * d[:, 0]
+            better = dist < best_d
+            best_d = np.where(better, dist, best_d)
+            best_s = np.where(better, self.s[cand] + u * (self.s[cand + 1] - self.s[cand]), best_s)
+            best_lat = np.where(better, np.where(cross >= 0, 1.0, -1.0) * dist, best_lat)
+        return best_s, best_lat
+
+    def speed_at(self, s: FloatArray) -> FloatArray:
+        """Reference speed at arc lengths ``s`` [m] (any shape) [m/s]."""
+        return np.interp(s, self.s, self.v_ref)
+
+    def heading_at(self, s: FloatArray) -> FloatArray:
+        """Path heading at arc lengths ``s`` [m] (any shape) [rad]."""
+        return np.interp(s, self.s, self.heading)
+
+
+def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | None,
+               position: FloatArray) -> LaneIndex | None:
+    """The lane after ``index`` along ``route`` (consumed in place) or the closest continuation."""
+    _from, _to, _id = index
+    if _to not in network.graph or not network.graph[_to]:
+        return None
+    if route:
+        if route[0][:2] == index[:2]:
+            route.pop(0)
+        if route and route[0][0] == _to:
+            _, next_to, next_id = route[0]
+            if next_to in network.graph[_to]:
+                n_next = len(network.graph[_to][next_to])
+                if next_id is None or next_id >= n_next:
+                    next_id = _id if n_next == len(network.graph[_from][_to]) and _id < n_next else min(
+                        range(n_next), key=lambda i: network.get_lane((_to, next_to, i)).distance(position))
+                return (_to, next_to, int(next_id))
+    nxt = network.next_lane(index, route=None, position=position)
+    return None if tuple(nxt) == tuple(index) else (nxt[0], nxt[1], int(nxt[2]))
+
+
+def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
+                    route: list[LaneIndex]) -> LaneIndex:
+    """The ego's lane if its road is on the route, else the closest lane of a route road."""
+    if any(r[:2] == lane_index[:2] for r in route):
+        return lane_index
+    best: tuple[float, LaneIndex] | None = None
+    for r in route:
+        lanes = network.graph.get(r[0], {}).get(r[1], [])
+        for i, lane in enumerate(lanes):
+            d = float(lane.distance(position))
+            if best is None or d < best[0]:
+                best = (d, (r[0], r[1], i))
+    return lane_index if best is None else best[1]
+
+
+def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
+                   route: Sequence[LaneIndex] | None, length_ahead: float, *, target_speed: float,
+                   respect_speed_limit: bool, comfort_lat_acc: float, comfort_decel: float,
+                   spacing: float = 2.0, length_behind: float = 10.0) -> ReferencePath:
+    """Build the ego's reference path from its lane along its route.
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network.
+    lane_index : tuple (str, str, int)
+        The ego's current lane.
+    position : ndarray of shape (2,)
+        The ego's position [m].
+    route : sequence of lane index or None
+        The ego's route (lane ids may be None); None follows ``RoadNetwork.next_lane``.
+    length_ahead : float
+        Path length to build ahead of the ego [m].
+    target_speed : float
+        Desired speed [m/s].
+    respect_speed_limit : bool
+        Cap the reference speed at each lane's ``speed_limit``.
+    comfort_lat_acc : float
+        Lateral acceleration that sets the curve speed [m/s^2].
+    comfort_decel : float
+        Deceleration used to anticipate lower reference speeds ahead [m/s^2].
+    spacing : float
+        Sample spacing [m].
+    length_behind : float
+        Path length kept behind the ego [m].
+
+    Returns
+    -------
+    ReferencePath
+        The sampled path; it ends early (with the reference speed dropping to zero at its end) where the
+        road ends.
+    """
+    pos = np.asarray(position, dtype=np.float64)
+    route_left = [tuple(r) for r in route] if route else None
+    if route_left:
+        lane_index = _start_on_route(network, lane_index, pos, route_left)
+        k = next(i for i, r in enumerate(route_left) if r[:2] == lane_index[:2])
+        route_left = route_left[k:]
+    lane = network.get_lane(lane_index)
+    s0, _ = lane_local(lane, pos)
+    start = float(s0) - length_behind
+    remaining = length_ahead + length_behind
+    pts: list[FloatArray] = []
+    heads: list[FloatArray] = []
+    limits: list[FloatArray] = []
+    indices: list[LaneIndex] = []
+    index: LaneIndex = (lane_index[0], lane_index[1], int(lane_index[2]))
+    road_ends = True
+    for _ in range(64):  # bounded: a route never needs more lanes than this within the horizon
+        lane = network.get_lane(index)
+        end = min(float(lane.length), start + remaining)
+        n = max(int(np.ceil((end - start) / spacing)), 1)
+        s_samples = np.linspace(start, end, n + 1)[:-1] if n > 0 else np.array([start])
+        pts.append(lane_position(lane, s_samples))
+        heads.append(lane_heading(lane, s_samples))
+        limit = lane.speed_limit if (respect_speed_limit and lane.speed_limit is not None) else np.inf
+        limits.append(np.full(s_samples.shape, float(min(target_speed, limit))))
+        indices.append(index)
+        remaining -= end - start
+        if remaining <= 1e-9:
+            pts.append(lane_position(lane, np.array([end])))
+            heads.append(lane_heading(lane, np.array([end])))
+            limits.append(limits[-1][-1:])
+            road_ends = False
+            break
+        nxt = _next_lane(network, index, route_left, lane.position(end, 0.0))
+        if nxt is not None:
+            turn = wrap_to_pi(lane_heading(network.get_lane(nxt), np.array(0.0)) - lane.heading_at(end))
+            if abs(float(turn)) > np.pi / 2:  # a U-turn onto the opposite carriageway is not a continuation
+                nxt = None
+        if nxt is None:
+            pts.append(lane_position(lane, np.array([end])))
+            heads.append(lane_heading(lane, np.array([end])))
+            limits.append(limits[-1][-1:])
+            break
+        index = nxt
+        start = 0.0
+    points = np.concatenate(pts)
+    heading = np.unwrap(np.concatenate(heads))
+    v_lim = np.concatenate(limits)
+    # drop duplicate consecutive points (lane junctions)
+    keep = np.ones(points.shape[0], dtype=bool)
+    keep[1:] = np.hypot(*(points[1:] - points[:-1]).T) > 1e-6
+    points, heading, v_lim = points[keep], heading[keep], v_lim[keep]
+    if points.shape[0] < 2:
+        points = np.vstack([points, points + 1e-3 * np.array([np.cos(heading[0]), np.sin(heading[0])])])
+        heading = np.repeat(heading, 2)
+        v_lim = np.repeat(v_lim, 2)
+    ds = np.hypot(*(points[1:] - points[:-1]).T)
+    s = np.concatenate([[0.0], np.cumsum(ds)])
+    # curvature from heading change per arc length (central differences)
+    kappa = np.abs(np.gradient(heading, s)) if s.shape[0] > 2 else np.zeros_like(s)
+    v_curve = np.sqrt(comfort_lat_acc / np.maximum(kappa, 1e-9))
+    v_ref = np.minimum(v_lim, v_curve)
+    if road_ends:
+        v_ref[-1] = 0.0
+    # backward pass: v(s)^2 <= v(s')^2 + 2 a (s' - s)
+    for k in range(v_ref.shape[0] - 2, -1, -1):
+        v_ref[k] = min(v_ref[k], np.sqrt(v_ref[k + 1] ** 2 + 2.0 * comfort_decel * ds[k]))
+    path = ReferencePath(points=points, s=s, heading=heading, v_ref=v_ref, lane_indices=indices, s_ego=0.0)
+    s_ego, _ = path.project(pos[None, :])
+    return ReferencePath(points=points, s=s, heading=heading, v_ref=v_ref, lane_indices=indices,
+                         s_ego=float(s_ego[0]))

@@ -1,0 +1,580 @@
+"""Receding-horizon search over sequences of retargeted motion primitives.
+
+Graph. A node is an end state ``(x, y, θ, v, t)`` plus the DMP velocity ``(ω, a)`` there (so that the
+next primitive starts with continuous heading rate and acceleration). An edge is primitive ``m``
+retargeted to a goal ``g = (Δθ, Δv)`` and a duration ``T`` from a grid inside that primitive's training
+ranges (``goal_min..goal_max``, ``duration_min..duration_max``), rolled out from the node. The heading
+grid is extended by *lane-aligned* goals, the Δθ that makes the ego's heading equal the heading of the
+reference path (its lane continued along its route) and of its nearest lane where it will be after
+``T`` — so turns at intersections and roundabouts follow the lane geometry — and the speed grid by the Δv
+that reaches the reference speed there; both are clipped to the primitive's range.
+
+Search. A bounded beam search, not A*: with a branching factor of a few hundred edges per node and a
+10 ms budget per decision, A* with an admissible heuristic (here the zero heuristic: every cost term
+is non-negative except a small progress surplus) would expand breadth-first-like and blow the budget
+on any scene where progress and safety conflict. The beam search expands, level by level, at most
+``beam_width`` nodes (all their edges in ONE batched DMP rollout and ONE batched ``to_kinematic``), keeps
+the cheapest children with lane/speed diversity, stops at ``max_depth`` levels, ``max_expansions``
+expansions or when every kept node reaches ``horizon_s``; it returns the cheapest leaf (costs beyond the
+horizon are not counted; a leaf short of the horizon is charged its cost rate up to the horizon). It is
+complete only up to the beam: a sequence whose first edge is not among the best ``beam_width`` is not
+found. The plan returned is that leaf's sequence; the closed loop executes ``replan_period_s`` of it.
+
+Safety. Edges that collide with a predicted road user (inflated boxes), leave the road, or exceed the
+curvature or lateral-acceleration limits are discarded. When no first edge survives, the plan is an
+emergency stop in lane (``emergency_decel``, lane centre). ``plan`` has no failure path: every branch
+returns an array of shape (n, 5).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mplib._dmp import to_kinematic
+from planner._config import PlannerConfig
+from planner._costs import interaction_terms, kinematic_terms
+from planner._prediction import Prediction, predict_constant_speed
+from planner._road import ReferencePath, lane_heading, lane_local, nearby_lanes, reference_path, wrap_to_pi
+from planner._world import WorldState
+
+__all__ = ["PrimitivePlanner", "SearchContext", "lane_following_plan", "PlanInfo"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+
+@dataclass
+class SearchContext:
+    """Per-decision precomputation shared by all expansions.
+
+    Attributes
+    ----------
+    state : WorldState
+        The snapshot.
+    path : ReferencePath
+        Ego reference path and speed profile.
+    lanes : list
+        ``(lane index, lane)`` pairs near the ego (for on-road and lane-centring tests).
+    prediction : Prediction
+        Predicted road users on the common time grid.
+    exempt_follower : ndarray of bool, shape (N,)
+        Road users behind the ego in its own lane (they brake for it; not checked while the ego stays in
+        that lane).
+    """
+
+    state: WorldState
+    path: ReferencePath
+    lanes: list[tuple[tuple[str, str, int], object]]
+    prediction: Prediction
+    exempt_follower: NDArray[np.bool_]
+
+
+def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
+    """Precompute the reference path, nearby lanes and the prediction for one decision.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot.
+    config : PlannerConfig
+        Planner configuration.
+    t_max : float
+        Longest time any edge may reach [s].
+
+    Returns
+    -------
+    SearchContext
+    """
+    x, y, _, v = (float(c) for c in state.ego)
+    reach = max(v, config.target_speed) * t_max + 30.0
+    path = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, reach,
+                          target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
+                          comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+    lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
+    n_k = int(math.ceil(t_max / config.dt)) + 2
+    times = np.arange(n_k) * config.dt
+    prediction = predict_constant_speed(state, times, max_range=config.perception_range)
+    exempt = np.zeros(prediction.n, dtype=bool)
+    ego_lane = state.road.network.get_lane(state.ego_lane_index)
+    s_ego, _ = lane_local(ego_lane, state.ego[:2])
+    for i, li in enumerate(prediction.lane_index):
+        if li is not None and li == state.ego_lane_index:
+            s_o, _ = lane_local(ego_lane, prediction.xy[i, 0])
+            exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
+    return SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,  # type: ignore[arg-type]
+                         exempt_follower=exempt)
+
+
+@dataclass
+class PlanInfo:
+    """Diagnostics of the last :meth:`PrimitivePlanner.plan` call.
+
+    Attributes
+    ----------
+    emergency : bool
+        The emergency stop was returned.
+    expansions : int
+        Nodes expanded.
+    edges : int
+        Edges rolled out.
+    cost : float
+        Cost of the returned plan (inf for the emergency plan).
+    sequence : list of (primitive index, Δθ, Δv, T)
+        The primitives of the returned plan.
+    """
+
+    emergency: bool = False
+    expansions: int = 0
+    edges: int = 0
+    cost: float = math.inf
+    sequence: list[tuple[int, float, float, float]] = field(default_factory=list)
+
+
+def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
+                        tau_lateral: float = 1.0) -> FloatArray:
+    """Follow the reference path's centre line with constant deceleration (0: constant speed).
+
+    The lateral offset to the centre line decays with time constant ``tau_lateral`` and the initial
+    heading error with half of it, so the plan starts exactly at the ego state.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot (ego state).
+    path : ReferencePath
+        The centre line to follow.
+    decel : float
+        Deceleration [m/s²], ≥ 0; the plan stops at zero speed.
+    horizon_s : float
+        Plan length [s].
+    dt : float
+        Sample step [s].
+    tau_lateral : float
+        Lateral convergence time constant [s].
+
+    Returns
+    -------
+    ndarray of shape (n, 5)
+        ``[t, x, y, θ, v]`` with ``t`` from 0 [s].
+    """
+    x0, y0, th0, v0 = (float(c) for c in state.ego)
+    v0 = max(v0, 0.0)
+    n = max(int(math.ceil(horizon_s / dt)) + 1, 2)
+    t = np.arange(n) * dt
+    if decel > 0:
+        t_stop = v0 / decel
+        tt = np.minimum(t, t_stop)
+        v = np.maximum(v0 - decel * t, 0.0)
+        dist = v0 * tt - 0.5 * decel * tt**2
+    else:
+        v = np.full(n, v0)
+        dist = v0 * t
+    s0_arr, r0_arr = path.project(state.ego[None, :2])
+    s0, r0 = float(s0_arr[0]), float(r0_arr[0])
+    s = s0 + dist
+    h = path.heading_at(s)
+    pts = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
+    beyond = np.maximum(s - path.s[-1], 0.0)  # past the path's end: straight on
+    pts += beyond[:, None] * np.column_stack([np.cos(h), np.sin(h)])
+    decay = np.exp(-t / tau_lateral)
+    r = r0 * decay
+    pts += r[:, None] * np.column_stack([-np.sin(h), np.cos(h)])
+    dr_dt = -r0 * decay / tau_lateral
+    theta = h + np.arctan2(dr_dt, np.maximum(v, 0.5))
+    theta += 2.0 * np.pi * np.round((th0 - theta[0]) / (2.0 * np.pi))
+    theta += (th0 - theta[0]) * np.exp(-t / (0.5 * tau_lateral))
+    pts += (np.array([x0, y0]) - pts[0]) * decay[:, None]
+    return np.column_stack([t, pts, theta, v])
+
+
+class PrimitivePlanner:
+    """Plan with a motion-primitive library by beam search (see the module docstring).
+
+    Parameters
+    ----------
+    library : mplib.MotionPrimitiveLibrary
+        The primitives.
+    config : PlannerConfig
+        Weights and limits.
+
+    Attributes
+    ----------
+    info : PlanInfo
+        Diagnostics of the last call.
+    """
+
+    def __init__(self, library: object, config: PlannerConfig | None = None) -> None:
+        self.library = library
+        self.config = config if config is not None else PlannerConfig()
+        self.info = PlanInfo()
+        self._last_plan: FloatArray | None = None
+        self._last_time = -math.inf
+        self._prims = list(getattr(library, "primitives"))  # noqa: B009 - duck-typed library
+        self._dur_grid = self._duration_grid()
+        cfg = self.config
+        self._head_grid = [self._goal_grid(m, 0, cfg.n_goal_heading) for m in range(len(self._prims))]
+        self._speed_grid = [self._goal_grid(m, 1, cfg.n_goal_speed) for m in range(len(self._prims))]
+        self._speed_grid_deep = [self._goal_grid(m, 1, cfg.n_goal_speed_deep) for m in range(len(self._prims))]
+
+    # -- grids --------------------------------------------------------------------------------
+    def _duration_grid(self) -> list[FloatArray]:
+        """Per primitive: durations on the dt grid, spanning mean ± std within the training range."""
+        cfg = self.config
+        dt = cfg.dt
+        grids = []
+        for p in self._prims:
+            lo = max(float(p.duration_min), float(p.duration_mean) - float(p.duration_std), cfg.min_edge_s)
+            hi = min(float(p.duration_max), float(p.duration_mean) + float(p.duration_std), cfg.max_edge_s)
+            if hi < lo:  # training range outside [min_edge_s, max_edge_s]: use its nearest end
+                lo = hi = min(max(float(p.duration_mean), float(p.duration_min)), float(p.duration_max))
+            g = np.linspace(lo, hi, cfg.n_duration) if cfg.n_duration > 1 else np.array([0.5 * (lo + hi)])
+            grids.append(np.unique(np.maximum(np.round(g / dt), 2) * dt))
+        return grids
+
+    def _goal_grid(self, m: int, dim: int, n: int) -> FloatArray:
+        """Grid of goal component ``dim`` of primitive ``m``: mean ± std within [goal_min, goal_max]."""
+        p = self._prims[m]
+        lo = max(float(p.goal_min[dim]), float(p.goal_mean[dim]) - float(p.goal_std[dim]))
+        hi = min(float(p.goal_max[dim]), float(p.goal_mean[dim]) + float(p.goal_std[dim]))
+        if hi < lo:
+            lo = hi = float(np.clip(p.goal_mean[dim], p.goal_min[dim], p.goal_max[dim]))
+        return np.linspace(lo, hi, n) if n > 1 else np.array([0.5 * (lo + hi)])
+
+    def reset(self) -> None:
+        """Forget the previous plan (call at the start of an episode)."""
+        self._last_plan = None
+        self._last_time = -math.inf
+
+    # -- public -------------------------------------------------------------------------------
+    def plan(self, state: WorldState) -> FloatArray:
+        """Plan a trajectory from the current state.
+
+        Parameters
+        ----------
+        state : WorldState
+            The snapshot.
+
+        Returns
+        -------
+        ndarray of shape (n, 5)
+            ``[t, x, y, θ, v]``, ``t`` relative to now from 0 [s]; starts at the ego state.
+        """
+        cfg = self.config
+        if state.time < self._last_time:
+            self.reset()
+        t_max = cfg.horizon_s + max(float(g[-1]) for g in self._dur_grid) + cfg.dt
+        ctx = build_context(state, cfg, t_max)
+        yd0 = self._initial_rates(state)
+        info = PlanInfo()
+        traj = self._search(ctx, yd0, info)
+        if traj is None:
+            info.emergency = True
+            traj = lane_following_plan(state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s,
+                                       dt=cfg.dt)
+        self.info = info
+        self._last_plan = traj
+        self._last_time = state.time
+        return traj
+
+    # -- internals ------------------------------------------------------------------------------
+    def _initial_rates(self, state: WorldState) -> FloatArray:
+        """Heading rate and acceleration of the previous plan now, for continuity [rad/s, m/s²]."""
+        plan = self._last_plan
+        if plan is None or plan.shape[0] < 3:
+            return np.zeros(2)
+        t = state.time - self._last_time
+        if t > plan[-1, 0]:
+            return np.zeros(2)
+        w = np.gradient(plan[:, 3], plan[:, 0])
+        a = np.gradient(plan[:, 4], plan[:, 0])
+        return np.array([np.interp(t, plan[:, 0], w), np.interp(t, plan[:, 0], a)])
+
+    def _search(self, ctx: SearchContext, yd0: FloatArray, info: PlanInfo) -> FloatArray | None:
+        cfg = self.config
+        self._ctx = ctx
+        st = ctx.state
+        x, y, th, v = (float(c) for c in st.ego)
+        s_root, _ = ctx.path.project(st.ego[None, :2])
+        root_lane = self._nearest_lane(np.array([[x, y]]), np.array([th]))[0][0]
+        # node table (struct of lists): state, rates, time index, cost, parent, edge
+        nodes: dict[str, list] = {"x": [x], "y": [y], "th": [th], "v": [v], "w": [float(yd0[0])],
+                                  "a": [float(yd0[1])], "k": [0], "cost": [0.0], "parent": [-1], "s": [float(s_root[0])],
+                                  "lane": [int(root_lane)], "edge": [None], "depth": [0]}
+        frontier = [0]
+        leaves: list[tuple[float, int]] = []
+        horizon_k = int(round(cfg.horizon_s / cfg.dt))
+        expansions = 0
+        for depth in range(cfg.max_depth):
+            if not frontier:
+                break
+            children = self._expand(ctx, nodes, frontier, depth, info)
+            expansions += len(frontier)
+            if depth == 0 and not children:
+                info.expansions = expansions
+                return None
+            complete, open_ = [], []
+            for ci in children:
+                (complete if nodes["k"][ci] >= horizon_k else open_).append(ci)
+            for ci in complete:
+                leaves.append((nodes["cost"][ci], ci))
+            last_level = depth == cfg.max_depth - 1 or expansions >= cfg.max_expansions
+            if last_level:
+                for ci in open_:
+                    k = max(nodes["k"][ci], 1)
+                    leaves.append((nodes["cost"][ci] * horizon_k / k, ci))
+                break
+            budget = min(cfg.beam_width, cfg.max_expansions - expansions)
+            frontier = self._select(nodes, open_, budget, horizon_k)
+            if len(frontier) < len(open_):  # unexpanded open nodes are leaves too (charged to the horizon)
+                kept = set(frontier)
+                for ci in open_:
+                    if ci not in kept:
+                        k = max(nodes["k"][ci], 1)
+                        leaves.append((nodes["cost"][ci] * horizon_k / k, ci))
+        info.expansions = expansions
+        if not leaves:
+            return None
+        best_cost, best = min(leaves)
+        info.cost = float(best_cost)
+        return self._reconstruct(nodes, best, info)
+
+    def _select(self, nodes: dict[str, list], candidates: list[int], budget: int, horizon_k: int) -> list[int]:
+        """Best nodes by cost rate, one per (lane, speed bin) first, then the rest by cost."""
+        if budget <= 0 or not candidates:
+            return []
+        score = {ci: nodes["cost"][ci] / max(nodes["k"][ci], 1) for ci in candidates}
+        ordered = sorted(candidates, key=lambda ci: score[ci])
+        chosen: list[int] = []
+        seen: set[tuple[int, int]] = set()
+        for ci in ordered:
+            key = (nodes["lane"][ci], int(round(nodes["v"][ci] / 2.0)))
+            if key not in seen:
+                seen.add(key)
+                chosen.append(ci)
+                if len(chosen) == budget:
+                    return chosen
+        for ci in ordered:
+            if ci not in chosen:
+                chosen.append(ci)
+                if len(chosen) == budget:
+                    break
+        return chosen
+
+    def _nearest_lane(self, xy: FloatArray, theta: FloatArray) -> tuple[IntArray, FloatArray, FloatArray,
+                                                                           NDArray[np.bool_]]:
+        """Nearest lane of each point (by |r| + heading error), its offset and heading error, on-road flag.
+
+        Parameters
+        ----------
+        xy : ndarray of shape (P, 2)
+        theta : ndarray of shape (P,)
+
+        Returns
+        -------
+        lane : int array (P,) index into the context lanes (-1 if none)
+        r : (P,) lateral offset to that lane's centre [m]
+        herr : (P,) heading error to that lane [rad]
+        on_road : bool (P,) centre within some lane
+        """
+        ctx_lanes = self._ctx.lanes
+        p = xy.shape[0]
+        best = np.full(p, np.inf)
+        lane_id = np.full(p, -1, dtype=np.intp)
+        r_best = np.zeros(p)
+        h_best = np.zeros(p)
+        on_road = np.zeros(p, dtype=bool)
+        margin = self.config.offroad_margin
+        for j, (_, lane) in enumerate(ctx_lanes):
+            s, r = lane_local(lane, xy)  # type: ignore[arg-type]
+            length = float(lane.length)  # type: ignore[attr-defined]
+            width = float(lane.width_at(0.0))  # type: ignore[attr-defined]
+            inside = (s >= -lane.VEHICLE_LENGTH) & (s < length + lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
+            on_road |= inside & (np.abs(r) <= width / 2 + margin)
+            herr = wrap_to_pi(theta - lane_heading(lane, np.clip(s, 0.0, length)))  # type: ignore[arg-type]
+            score = np.where(inside, np.abs(r) + 5.0 * np.abs(herr), np.inf)
+            better = score < best
+            best = np.where(better, score, best)
+            lane_id = np.where(better, j, lane_id)
+            r_best = np.where(better, r, r_best)
+            h_best = np.where(better, herr, h_best)
+        return lane_id, r_best, h_best, on_road
+
+    def _expand(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int,
+                info: PlanInfo) -> list[int]:
+        """Expand nodes in one batched rollout; append the surviving children; return their ids."""
+        cfg = self.config
+        lib = self.library
+        dt = cfg.dt
+        index, goal, dur, par, neg_logp = self._edges(ctx, nodes, parents, depth)
+        b = index.shape[0]
+        info.edges += b
+        px = np.array(nodes["x"])[par]
+        py = np.array(nodes["y"])[par]
+        pth = np.array(nodes["th"])[par]
+        pv = np.array(nodes["v"])[par]
+        pyd = np.column_stack([np.array(nodes["w"])[par], np.array(nodes["a"])[par]])
+        pk = np.array(nodes["k"])[par]
+        n_steps = int(round(float(dur.max()) / dt)) + 1
+        _, yy, yd = lib.rollout(index, goal, dur, dt, yd0=pyd, n_steps=n_steps)  # type: ignore[attr-defined]
+        traj = to_kinematic(yy, dt, px, py, pth, pv)
+        n_valid = np.round(dur / dt).astype(np.intp) + 1
+        j = np.arange(n_steps)
+        valid = j[None, :] < n_valid[:, None]
+        last = n_valid - 1
+        rows = np.arange(b)
+        k_index = np.minimum(pk[:, None] + j[None, :], ctx.prediction.times.shape[0] - 1)
+        horizon_k = int(round(cfg.horizon_s / dt))
+        in_h = valid & (k_index <= horizon_k)
+        # --- hard constraints -----------------------------------------------------------------
+        feasible, jerk2, lat2, _ = kinematic_terms(traj, yd, in_h | valid, dt, max_lat_acc=cfg.max_lat_acc,
+                                                   max_curvature=cfg.max_curvature)
+        # on-road check on every other sample plus the end
+        cols = np.unique(np.concatenate([np.arange(0, n_steps, 2), [n_steps - 1]]))
+        pts = traj[:, cols, 1:3].reshape(-1, 2)
+        ths = traj[:, cols, 3].reshape(-1)
+        _, _, _, on_road = self._nearest_lane(pts, ths)
+        on_road = on_road.reshape(b, cols.shape[0]) | ~valid[:, cols]
+        keep = feasible & np.all(on_road, axis=1)
+        end_xy = traj[rows, last, 1:3]
+        end_th = traj[rows, last, 3]
+        lane_end, r_end, h_end, _ = self._nearest_lane(end_xy, end_th)
+        pred = ctx.prediction
+        exempt = self._exempt(ctx, traj, par, b, n_steps)
+        collides, ttc_cost, _ = interaction_terms(
+            traj, valid, k_index, pred.xy, pred.heading, pred.speed,
+            np.column_stack([pred.length, pred.width]) / 2.0, np.array([ctx.state.ego_length,
+                                                                      ctx.state.ego_width]) / 2.0,
+            exempt, margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth,
+            dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s)
+        keep &= ~collides
+        if not np.any(keep):
+            return []
+        # --- costs ------------------------------------------------------------------------------
+        vel = traj[..., 4]
+        s_par = np.array(nodes["s"])[par]
+        travelled = np.concatenate([np.zeros((b, 1)), np.cumsum(0.5 * (vel[:, 1:] + vel[:, :-1]) * dt, axis=1)],
+                                   axis=1)
+        s_t = s_par[:, None] + travelled
+        v_ref_t = ctx.path.speed_at(s_t)
+        w_in = np.where(in_h, 1.0, 0.0)
+        speed_cost = np.sum(w_in * (vel - v_ref_t) ** 2, axis=1) * dt
+        s_end_proj, lat_end = ctx.path.project(end_xy)
+        # progress along the path within the horizon: reference distance minus achieved distance
+        k_end = np.minimum(pk + last, horizon_k)
+        frac = np.clip((k_end - pk) / np.maximum(last, 1), 0.0, 1.0)
+        progress_deficit = np.sum(w_in * v_ref_t, axis=1) * dt - frac * (s_end_proj - s_par)
+        lane_cost = cfg.w_lane_center * r_end**2 + cfg.w_lane_heading * h_end**2
+        route_cost = cfg.w_route * lat_end**2 if ctx.state.route else np.zeros(b)
+        lane_change = (lane_end != np.array(nodes["lane"])[par]) & (lane_end >= 0)
+        cost = (cfg.w_progress * progress_deficit + cfg.w_speed * speed_cost
+                + cfg.w_jerk * jerk2 * frac + cfg.w_lat_acc * lat2 * frac
+                + lane_cost + route_cost + cfg.w_ttc * ttc_cost + cfg.w_prior * neg_logp
+                + cfg.w_lane_change * lane_change)
+        cost = cost + np.array(nodes["cost"])[par]
+        out: list[int] = []
+        base = len(nodes["x"])
+        sel = np.flatnonzero(keep & np.isfinite(cost))
+        end = traj[sel, last[sel]]
+        end_yd = yd[sel, last[sel]]
+        for q, e in enumerate(sel):
+            nodes["x"].append(float(end[q, 1]))
+            nodes["y"].append(float(end[q, 2]))
+            nodes["th"].append(float(end[q, 3]))
+            nodes["v"].append(float(end[q, 4]))
+            nodes["w"].append(float(end_yd[q, 0]))
+            nodes["a"].append(float(end_yd[q, 1]) if end[q, 4] > 0 else 0.0)
+            nodes["k"].append(int(pk[e] + last[e]))
+            nodes["cost"].append(float(cost[e]))
+            nodes["parent"].append(int(par[e]))
+            nodes["s"].append(float(s_end_proj[e]))
+            nodes["lane"].append(int(lane_end[e]))
+            nodes["edge"].append((traj[e, : last[e] + 1], int(index[e]), float(goal[e, 0]), float(goal[e, 1]),
+                                  float(dur[e])))
+            nodes["depth"].append(depth + 1)
+            out.append(base + q)
+        return out
+
+    def _edges(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int
+               ) -> tuple[IntArray, FloatArray, FloatArray, IntArray, FloatArray]:
+        """All (parent, primitive, goal, duration) combinations of one expansion, deduplicated.
+
+        Returns primitive index (B,), goal (B, 2), duration (B,), parent node (B,), −log-prior (B,).
+        """
+        cfg = self.config
+        root = depth == 0
+        n_prim = cfg.max_primitives if root else cfg.max_primitives_deep
+        all_m = np.arange(len(self._prims))
+        rows: list[FloatArray] = []
+        for pi in parents:
+            v = max(float(nodes["v"][pi]), 0.0)
+            th = float(nodes["th"][pi])
+            logp = np.asarray(self.library.log_prior_speed(all_m, v), dtype=float)  # type: ignore[attr-defined]
+            order = np.argsort(-logp, kind="stable")[:n_prim]
+            lane_j = nodes["lane"][pi]
+            lane = ctx.lanes[lane_j][1] if lane_j >= 0 else None
+            s_lane = float(lane_local(lane, np.array([nodes["x"][pi], nodes["y"][pi]]))[0]) \
+                if lane is not None else 0.0  # type: ignore[arg-type]
+            for m in order:
+                durs = self._dur_grid[m]
+                if not root:
+                    durs = durs[len(durs) // 2: len(durs) // 2 + 1]
+                s_end = float(nodes["s"][pi]) + v * durs  # (D,)
+                aligned = [wrap_to_pi(ctx.path.heading_at(s_end) - th)]
+                if lane is not None:
+                    aligned.append(wrap_to_pi(lane_heading(lane, s_lane + v * durs) - th))  # type: ignore[arg-type]
+                v_ref = ctx.path.speed_at(s_end) - v  # (D,)
+                base_h = self._head_grid[m] if root else np.zeros(0)
+                base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
+                prim = self._prims[m]
+                for q, T in enumerate(durs):
+                    heads = np.concatenate([base_h, [a[q] for a in aligned]])
+                    heads = np.clip(heads, prim.goal_min[0], prim.goal_max[0])
+                    speeds = np.clip(np.maximum(np.concatenate([base_s, [v_ref[q]]]), -v),
+                                     prim.goal_min[1], prim.goal_max[1])
+                    gh, gs = np.meshgrid(heads, speeds, indexing="ij")
+                    block = np.empty((gh.size, 6))
+                    block[:, 0] = pi
+                    block[:, 1] = m
+                    block[:, 2] = T
+                    block[:, 3] = gh.ravel()
+                    block[:, 4] = gs.ravel()
+                    block[:, 5] = -logp[m]
+                    rows.append(block)
+        table = np.concatenate(rows)
+        key = np.round(table[:, :5] * np.array([1, 1, 100, 1e4, 1e3])).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        table = table[np.sort(first)]
+        return (table[:, 1].astype(np.intp), table[:, 3:5].copy(), table[:, 2].copy(),
+                table[:, 0].astype(np.intp), table[:, 5].copy())
+
+    def _exempt(self, ctx: SearchContext, traj: FloatArray, par: IntArray, b: int, n_steps: int
+                ) -> NDArray[np.bool_]:
+        """Pairs (edge, road user, sample) where a follower in the ego's start lane is not checked."""
+        n_other = ctx.prediction.n
+        if n_other == 0 or not np.any(ctx.exempt_follower):
+            return np.zeros((b, n_other, n_steps), dtype=bool)
+        lane = ctx.state.road.network.get_lane(ctx.state.ego_lane_index)
+        _, r = lane_local(lane, traj[..., 1:3])
+        in_lane = np.abs(r) < 0.5 * float(lane.width_at(0.0)) - 0.25 * ctx.state.ego_width
+        return in_lane[:, None, :] & ctx.exempt_follower[None, :, None]
+
+    def _reconstruct(self, nodes: dict[str, list], leaf: int, info: PlanInfo) -> FloatArray:
+        chain = []
+        i = leaf
+        while nodes["parent"][i] >= 0:
+            chain.append(nodes["edge"][i])
+            i = nodes["parent"][i]
+        chain.reverse()
+        pieces = []
+        t0 = 0.0
+        for q, (tr, m, gth, gv, dur) in enumerate(chain):
+            seg = tr.copy()
+            seg[:, 0] = seg[:, 0] + t0
+            pieces.append(seg if q == 0 else seg[1:])
+            t0 = float(seg[-1, 0])
+            info.sequence.append((m, gth, gv, dur))
+        return np.concatenate(pieces)

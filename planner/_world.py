@@ -1,0 +1,216 @@
+"""What a planner sees at one decision: the ego, the other road users, the road and the route.
+
+:class:`WorldState` is a snapshot taken from a running highway-env environment, either through the
+closed-loop runner (:meth:`WorldState.from_driver`, the normal path) or straight from an environment
+(:meth:`WorldState.from_env`, for tests and baselines). It holds arrays for the numbers and references to
+the highway-env road and vehicle objects for the lane geometry and for lane-following prediction; planners
+must treat those objects as read-only.
+
+Route. highway-env only gives a route to vehicles that can plan one (``ControlledVehicle``); the
+trajectory-following ego copies the route of the vehicle it replaces. Where the ego has none although
+the scenario has a destination (``roundabout-v0``: exit ``"nxs"``; ``intersection-v0``:
+``config["destination"]``), the route is planned here with ``RoadNetwork.shortest_path``, as
+``ControlledVehicle.plan_route_to`` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from highway_env.road.road import Road
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark, RoadObject
+from numpy.typing import NDArray
+
+__all__ = ["WorldState", "OtherVehicle"]
+
+LaneIndex = tuple[str, str, int]
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OtherVehicle:
+    """Another road user as seen at the decision time.
+
+    Attributes
+    ----------
+    state : ndarray of shape (4,)
+        ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]).
+    length, width : float
+        Box size [m].
+    lane_index : tuple or None
+        Closest lane ``(from, to, id)``.
+    target_lane_index : tuple or None
+        Lane it is steering to (highway-env controlled vehicles), else ``lane_index``.
+    route : list of lane index, or None
+        Its planned route (copy).
+    static : bool
+        A fixed obstacle (speed 0, no lane following).
+    """
+
+    state: FloatArray
+    length: float
+    width: float
+    lane_index: LaneIndex | None
+    target_lane_index: LaneIndex | None
+    route: list[LaneIndex] | None
+    static: bool = False
+
+
+def _destination(env: Any) -> str | None:
+    """The scenario's destination node for the ego, or None (highway-like scenarios)."""
+    name = type(env).__name__
+    if "Intersection" in name:
+        dest = env.config.get("destination")
+        return str(dest) if dest else None
+    if "Roundabout" in name:
+        return "nxs"
+    return None
+
+
+def _plan_route(road: Road, lane_index: LaneIndex, destination: str) -> list[LaneIndex]:
+    """Route from a lane to a destination node, as ``ControlledVehicle.plan_route_to`` builds it."""
+    try:
+        path = road.network.shortest_path(lane_index[1], destination)
+    except KeyError:
+        path = []
+    route: list[LaneIndex] = [lane_index]
+    route += [(path[i], path[i + 1], None) for i in range(len(path) - 1)]  # type: ignore[misc]
+    return route
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """Snapshot of the traffic scene at a decision.
+
+    Attributes
+    ----------
+    time : float
+        Simulation time since reset [s].
+    ego : ndarray of shape (4,)
+        Ego ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]).
+    ego_length, ego_width : float
+        Ego box size [m].
+    ego_lane_index : tuple (str, str, int)
+        The ego's closest lane.
+    route : list of lane index, or None
+        The ego's route (lane ids may be None); None where the scenario has no destination.
+    others : list of OtherVehicle
+        Every other vehicle and solid obstacle on the road.
+    road : highway_env.road.road.Road
+        The road (network and vehicles), read-only.
+    dt_sim : float
+        Simulation frame duration [s].
+    ego_vehicle : highway_env Vehicle or None
+        The ego vehicle object (used by the IDM baseline), read-only.
+    """
+
+    time: float
+    ego: FloatArray
+    ego_length: float
+    ego_width: float
+    ego_lane_index: LaneIndex
+    route: list[LaneIndex] | None
+    others: list[OtherVehicle]
+    road: Road
+    dt_sim: float
+    ego_vehicle: Any = field(default=None, repr=False)
+
+    @classmethod
+    def from_vehicles(cls, road: Road, ego: Vehicle, *, time: float, dt_sim: float,
+                      destination: str | None = None) -> WorldState:
+        """Build a snapshot from a road and its ego vehicle.
+
+        Parameters
+        ----------
+        road : highway_env.road.road.Road
+            The road; ``road.vehicles`` must contain ``ego``.
+        ego : highway_env.vehicle.kinematics.Vehicle
+            The ego vehicle.
+        time : float
+            Simulation time [s].
+        dt_sim : float
+            Simulation frame duration [s].
+        destination : str, optional
+            Destination node used to plan a route when the ego has none.
+
+        Returns
+        -------
+        WorldState
+        """
+        lane_index = tuple(ego.lane_index) if ego.lane_index is not None else \
+            road.network.get_closest_lane_index(ego.position, ego.heading)
+        lane_index = (str(lane_index[0]), str(lane_index[1]), int(lane_index[2]))
+        route = getattr(ego, "route", None)
+        route = [tuple(r) for r in route] if route else None
+        if route is None and destination is not None:
+            route = _plan_route(road, lane_index, destination)
+        others: list[OtherVehicle] = []
+        for v in road.vehicles:
+            if v is ego:
+                continue
+            others.append(_other(v, static=False))
+        for o in road.objects:
+            if isinstance(o, Landmark) or not getattr(o, "solid", True) or not getattr(o, "collidable", True):
+                continue
+            others.append(_other(o, static=True))
+        state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed], dtype=np.float64)
+        return cls(time=float(time), ego=state, ego_length=float(ego.LENGTH), ego_width=float(ego.WIDTH),
+                   ego_lane_index=lane_index, route=route, others=others, road=road,  # type: ignore[arg-type]
+                   dt_sim=float(dt_sim), ego_vehicle=ego)
+
+    @classmethod
+    def from_driver(cls, driver: Any) -> WorldState:
+        """Snapshot of a :class:`sim.TrajectoryDriver` after ``reset``.
+
+        Parameters
+        ----------
+        driver : sim.TrajectoryDriver
+            The closed-loop runner.
+
+        Returns
+        -------
+        WorldState
+        """
+        env = driver.unwrapped
+        return cls.from_vehicles(driver.road, driver.ego, time=float(driver.time), dt_sim=float(driver.dt_sim),
+                                 destination=_destination(env))
+
+    @classmethod
+    def from_env(cls, env: Any) -> WorldState:
+        """Snapshot of a highway-env environment (its first controlled vehicle is the ego).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A highway-env environment (wrapped or not) after ``reset``.
+
+        Returns
+        -------
+        WorldState
+        """
+        u = env.unwrapped
+        return cls.from_vehicles(u.road, u.vehicle, time=float(u.time),
+                                 dt_sim=1.0 / float(u.config["simulation_frequency"]), destination=_destination(u))
+
+    @property
+    def n_others(self) -> int:
+        """Number of other road users."""
+        return len(self.others)
+
+
+def _other(v: RoadObject, *, static: bool) -> OtherVehicle:
+    lane_index = getattr(v, "lane_index", None)
+    target = getattr(v, "target_lane_index", None) or lane_index
+    route = getattr(v, "route", None)
+    speed = 0.0 if static else float(v.speed)
+    return OtherVehicle(
+        state=np.array([v.position[0], v.position[1], v.heading, speed], dtype=np.float64),
+        length=float(v.LENGTH), width=float(v.WIDTH),
+        lane_index=tuple(lane_index) if lane_index is not None else None,  # type: ignore[arg-type]
+        target_lane_index=tuple(target) if target is not None else None,  # type: ignore[arg-type]
+        route=[tuple(r) for r in route] if route else None,  # type: ignore[misc]
+        static=static,
+    )
