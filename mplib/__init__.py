@@ -6,7 +6,16 @@ probabilistic segmentation (EM) -> a library that ``planner`` searches over and 
 """
 
 from mplib._cuts import CutConfig, initial_cuts, segment_bounds, segment_coordinates
-from mplib._dmp import DMPBatch, DMPConfig, deviations, dmp_fit, dmp_integrate, dmp_rollout, forcing_scale, to_kinematic
+from mplib._dmp import (
+    DMPBatch,
+    DMPConfig,
+    deviations,
+    dmp_fit,
+    dmp_integrate,
+    dmp_rollout,
+    forcing_scale,
+    to_kinematic,
+)
 from mplib._emgmm import EMGMMSegmenter
 from mplib._library import MotionPrimitiveLibrary, Primitive, toy_library
 from mplib._logs import LoadReport, Track, bundled_log_paths, load_logs, make_track, observations, write_log

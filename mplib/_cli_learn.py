@@ -94,7 +94,8 @@ def split_tracks(tracks: Sequence[Track], test_fraction: float, seed: int | None
     if not 0.0 <= test_fraction < 1.0:
         raise ParameterError(f"The test fraction must be in [0, 1). Got {test_fraction!r} instead.")
     rng = np.random.default_rng(seed)
-    train, test = [], []
+    train: list[Track] = []
+    test: list[Track] = []
     by_loc: dict[str, list[Track]] = {}
     for t in tracks:
         by_loc.setdefault(t.location, []).append(t)
@@ -220,7 +221,8 @@ def _cmd_segment(args: argparse.Namespace) -> int:
         acc[0] += 1
         acc[1] += s.n1
         acc[2] += s.n2
-    lines = [f"{method}: {len(tracks)} tracks, n1 = {n1}, n2 = {n2}", f"{'location':<22}{'tracks':>8}{'n1':>8}{'n2':>8}"]
+    lines = [f"{method}: {len(tracks)} tracks, n1 = {n1}, n2 = {n2}",
+             f"{'location':<22}{'tracks':>8}{'n1':>8}{'n2':>8}"]
     lines += [f"{loc:<22}{v[0]:>8}{v[1]:>8}{v[2]:>8}" for loc, v in sorted(by_loc.items())]
     _emit(args, payload, "\n".join(lines))
     return 0
@@ -266,7 +268,7 @@ def _cmd_library_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:
     """Add ``learn``, ``segment``, ``score`` and ``library`` to the CLI."""
     p = sub.add_parser("learn", help="learn a motion-primitive library from logs",
                        description="Learn a library of motion primitives (probabilistic segmentation, or the "

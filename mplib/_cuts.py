@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import savgol_filter
 
 from mplib._logs import Track
 from mplib.errors import ParameterError
@@ -139,6 +138,8 @@ def smooth_heading_rate(track: Track, config: CutConfig = _DEFAULT) -> NDArray[n
         win = n if n % 2 else n - 1
     if win <= config.polyorder:
         return np.asarray(np.gradient(h, track.dt), dtype=np.float64)
+    from scipy.signal import savgol_filter  # imported here: scipy.signal takes ~1 s to import
+
     return np.asarray(savgol_filter(h, win, config.polyorder, deriv=1, delta=track.dt, mode="interp"),
                       dtype=np.float64)
 

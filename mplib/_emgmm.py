@@ -88,7 +88,7 @@ class EMGMMSegmenter:
                 "gmm_log_likelihood": float(self.gmm_.score(x) * x.shape[0]),
                 "fit_seconds": round(time.perf_counter() - started, 3), "config": cfg.to_dict()}
         prov.update(provenance or {})
-        dt = float(np.median([t.dt for t in tracks]))
+        dt = round(float(np.median([t.dt for t in tracks])), 9)
         self.library_: MotionPrimitiveLibrary = _library_from_model(
             model, cand, omega, np.ones(cand.size, dtype=bool), omega, cfg, dt, prov)
         return self

@@ -401,7 +401,7 @@ def mean_heading_peak(library_config: DMPConfig, weights: NDArray[np.float64], n
 
 @functools.lru_cache(maxsize=4)
 def toy_library(seed: int = 0, n_primitives: int = 8) -> MotionPrimitiveLibrary:
-    """A small deterministic library learned from the bundled data without EM (for tests and examples).
+    """Learn a small deterministic library from the bundled data without EM (for tests and examples).
 
     Segments come from the initial cut points of the bundled logs; primitives are k-means clusters of their
     DMP parameters (the initialisation of :func:`mplib.learn_library`).

@@ -83,6 +83,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 _LOG2PI = math.log(2.0 * math.pi)
 _RESTART_ITER = 8  # EM iterations of each restart before the best one continues
+_RESTART_KEEP = (1.0, 1.0, 0.5, 1.0)  # cut keep probability of each restart's initial segmentation
 
 
 @dataclass(frozen=True)
@@ -100,8 +101,10 @@ class SegmenterConfig:
     max_span : int
         Longest candidate segment, in initial segments (L).
     n_init : int
-        EM restarts from different k-means initialisations; the run with the highest log-likelihood wins
-        (EM only finds a local optimum).
+        EM restarts; the run with the highest log-likelihood wins (EM only finds a local optimum). Restarts
+        start from k-means (each its own seed) on the initial segmentation, the third on a random coarsening
+        of it that keeps each cut with probability 0.5; each runs 8 iterations, then the best one continues
+        to convergence.
     max_iter : int
         Maximum EM iterations.
     tol : float
@@ -313,7 +316,7 @@ def _rss(cand: _Candidates, wt: FloatArray) -> FloatArray:
 
 
 def _log_lik(cand: _Candidates, model: _Model) -> FloatArray:
-    """log p(s | φ_m) of shape (S, M)."""
+    """Log p(s | φ_m) of shape (S, M)."""
     rss = _rss(cand, model.wt)
     ll = -0.5 * (cand.n_int[:, None, None] * (_LOG2PI + np.log(model.sig2))[None] + rss / model.sig2[None]
                  + np.log1p(cand.n_int)[:, None, None])
@@ -458,12 +461,34 @@ def _segment_shape_features(cand: _Candidates, sel: NDArray[np.intp], config: DM
     return feats.reshape(len(sel), 8)
 
 
-def _initial_model(cand: _Candidates, m: int, cfg: SegmenterConfig, seed: int | None
+def _random_coarsening(cand: _Candidates, keep: float, rng: np.random.Generator) -> NDArray[np.intp]:
+    """Candidates forming a random segmentation that keeps each initial cut with probability ``keep``."""
+    index = _dense(cand, np.arange(cand.size, dtype=float), int(cand.span.max()), fill=-1.0).astype(np.intp)
+    max_span = int(cand.span.max())
+    out = []
+    for t, nb in enumerate(cand.n_boundaries):
+        i = 0
+        while i < nb - 1:
+            span = 1
+            while span < max_span and i + span < nb - 1 and rng.random() >= keep:
+                span += 1
+            out.append(index[t, i, span - 1])
+            i += span
+    return np.asarray(out, dtype=np.intp)
+
+
+def _initial_model(cand: _Candidates, m: int, cfg: SegmenterConfig, seed: int | None, keep: float = 1.0
                    ) -> tuple[_Model, FloatArray]:
-    """Initialisation from the initial segmentation (span-1 candidates), clustered by k-means."""
+    """Build the initial mixture by k-means on the segments of an initial segmentation.
+
+    With ``keep = 1`` the segments are those of the initial cut points (the paper's initialisation); with
+    ``keep < 1`` each initial cut is kept with that probability (a random coarsening), which gives EM a
+    start near long segments when the initial cut points are heavily over-segmented.
+    """
     from sklearn.cluster import KMeans
 
-    sel = np.flatnonzero(cand.span == 1)
+    rng = np.random.default_rng(seed)
+    sel = np.flatnonzero(cand.span == 1) if keep >= 1.0 else _random_coarsening(cand, keep, rng)
     feats = np.column_stack([cand.v_init[sel], cand.goal[sel], np.log(cand.duration[sel]),
                              _segment_shape_features(cand, sel, cfg.dmp)])
     feats = (feats - feats.mean(axis=0)) / np.maximum(feats.std(axis=0), 1e-9)
@@ -476,7 +501,7 @@ def _initial_model(cand: _Candidates, m: int, cfg: SegmenterConfig, seed: int | 
 
 
 def _speed_reference(cand: _Candidates) -> tuple[float, float]:
-    return float(np.mean(cand.v_init)), float(max(np.std(cand.v_init), 0.5))
+    return float(np.mean(cand.v_init)), max(float(np.std(cand.v_init)), 0.5)
 
 
 def _n_params(m: int, k: int) -> int:
@@ -532,7 +557,7 @@ class TrackSegmentation:
 
 
 def _decode(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], cand: _Candidates, model: _Model,
-            p_c: float, max_span: int) -> tuple[list[TrackSegmentation], FloatArray, FloatArray]:
+            p_c: float, max_span: int) -> tuple[list[TrackSegmentation], FloatArray, NDArray[np.bool_]]:
     alpha, resp, log_z, score = _e_step(cand, model, p_c, max_span)
     chosen = _viterbi(cand, score, max_span)
     out = []
@@ -685,7 +710,8 @@ class ProbabilisticSegmenter:
         seeds = np.random.SeedSequence(self.seed).generate_state(cfg.n_init)
         for m in sizes:
             # every restart runs a few iterations; the best one continues to convergence
-            runs = [self._run_em(cand, m, cfg, n_points, _initial_model(cand, m, cfg, int(sd))[0],
+            runs = [self._run_em(cand, m, cfg, n_points,
+                                 _initial_model(cand, m, cfg, int(sd), _RESTART_KEEP[r % len(_RESTART_KEEP)])[0],
                                  min(cfg.max_iter, _RESTART_ITER) if cfg.n_init > 1 else cfg.max_iter,
                                  f"EM M={m} init {r + 1}/{cfg.n_init}")
                     for r, sd in enumerate(seeds)]
@@ -711,7 +737,7 @@ class ProbabilisticSegmenter:
         if self.bic_ and cfg.n_primitives is None:
             prov["bic"] = {str(k): v for k, v in self.bic_.items()}
         prov.update(provenance or {})
-        dt = float(np.median([t.dt for t in tracks]))
+        dt = round(float(np.median([t.dt for t in tracks])), 9)
         self.library_ = _library_from_model(model, cand, omega, chosen, resp, cfg, dt, prov)
         self.segmentations_ = segs
         self._model = model
@@ -807,6 +833,6 @@ def initial_library(tracks: Sequence[Track] | None = None, *, n_primitives: int 
     model, omega = _initial_model(cand, n_primitives, cfg, seed)
     alpha, resp, _, score = _e_step(cand, model, cfg.p_c, 1)
     chosen = np.ones(cand.size, dtype=bool)
-    dt = float(np.median([t.dt for t in tracks]))
+    dt = round(float(np.median([t.dt for t in tracks])), 9)
     prov = {"method": "kmeans-initial", "seed": seed, "n_tracks": len(tracks), "config": cfg.to_dict()}
     return _library_from_model(model, cand, omega, chosen, omega, cfg, dt, prov)

@@ -45,12 +45,12 @@ class PlannerConfig:
     """
 
     # --- search -------------------------------------------------------------------------------
-    horizon_s: float = 5.0  # [s] plans are expanded until their end time reaches this
+    horizon_s: float = 4.0  # [s] plans are expanded until their end time reaches this
     replan_period_s: float = 0.4  # [s] closed loop executes this much of each plan, then replans
     dt: float = 0.1  # [s] rollout / collision-check time step
-    max_depth: int = 3  # [-] maximum number of primitives in a sequence
+    max_depth: int = 2  # [-] maximum number of primitives in a sequence
     beam_width: int = 6  # [-] nodes kept per depth level
-    max_expansions: int = 8  # [-] node expansions per plan() call (root included)
+    max_expansions: int = 16  # [-] node expansions per plan() call (root included)
     max_primitives: int = 6  # [-] most applicable primitives (by log-prior) offered at a node
     max_primitives_deep: int = 3  # [-] primitives offered at nodes below the root
     n_goal_speed_deep: int = 2  # [-] speed-goal grid points below the root (plus the reference-speed goal)

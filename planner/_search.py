@@ -38,7 +38,15 @@ from mplib._dmp import to_kinematic
 from planner._config import PlannerConfig
 from planner._costs import interaction_terms, kinematic_terms
 from planner._prediction import Prediction, predict_constant_speed
-from planner._road import ReferencePath, lane_heading, lane_local, nearby_lanes, reference_path, wrap_to_pi
+from planner._road import (
+    ReferencePath,
+    lane_heading,
+    lane_local,
+    lane_position,
+    nearby_lanes,
+    reference_path,
+    wrap_to_pi,
+)
 from planner._world import WorldState
 
 __all__ = ["PrimitivePlanner", "SearchContext", "lane_following_plan", "PlanInfo"]
@@ -218,6 +226,8 @@ class PrimitivePlanner:
         cfg = self.config
         self._head_grid = [self._goal_grid(m, 0, cfg.n_goal_heading) for m in range(len(self._prims))]
         self._speed_grid = [self._goal_grid(m, 1, cfg.n_goal_speed) for m in range(len(self._prims))]
+        self._hmin = np.array([float(p.goal_min[0]) for p in self._prims])
+        self._hmax = np.array([float(p.goal_max[0]) for p in self._prims])
         self._speed_grid_deep = [self._goal_grid(m, 1, cfg.n_goal_speed_deep) for m in range(len(self._prims))]
 
     # -- grids --------------------------------------------------------------------------------
@@ -234,6 +244,12 @@ class PrimitivePlanner:
             g = np.linspace(lo, hi, cfg.n_duration) if cfg.n_duration > 1 else np.array([0.5 * (lo + hi)])
             grids.append(np.unique(np.maximum(np.round(g / dt), 2) * dt))
         return grids
+
+    def _deep_duration(self, m: int, remaining: float) -> FloatArray:
+        """The shortest grid duration of primitive m that reaches the horizon (else its longest)."""
+        g = self._dur_grid[m]
+        ok = g[g >= remaining - 1e-9]
+        return ok[:1] if ok.size else g[-1:]
 
     def _goal_grid(self, m: int, dim: int, n: int) -> FloatArray:
         """Grid of goal component ``dim`` of primitive ``m``: mean ± std within [goal_min, goal_max]."""
@@ -338,7 +354,10 @@ class PrimitivePlanner:
         info.expansions = expansions
         if not leaves:
             return None
-        best_cost, best = min(leaves)
+        # a plan that is verified (collision-free, feasible, on the road) up to the horizon beats any
+        # shorter one, whatever its extrapolated cost: the shorter one hides what comes after its end
+        complete_leaves = [(c, i) for c, i in leaves if nodes["k"][i] >= horizon_k]
+        best_cost, best = min(complete_leaves or leaves)
         info.cost = float(best_cost)
         return self._reconstruct(nodes, best, info)
 
@@ -498,6 +517,40 @@ class PrimitivePlanner:
             out.append(base + q)
         return out
 
+    def _heading_targets(self, ctx: SearchContext, nodes: dict[str, list], pi: int, durs: FloatArray,
+                         side_lanes: bool) -> dict[float, FloatArray]:
+        """Road-relative heading goals Δθ of a node for each duration T [rad].
+
+        For each T: the heading of the reference path where the ego will be after T (route following),
+        and for the nearest lane (and, if ``side_lanes``, its neighbours on the same road) the heading
+        that lines the ego up with that lane after T, tilted by ``Δy / (v T)`` towards its centre line
+        (``Δy`` the lateral distance to it), which a following lane-aligned edge of similar duration
+        turns back — a lane change in two primitives, a lane-centring correction for the ego's own lane.
+        """
+        v = max(float(nodes["v"][pi]), 1.0)
+        th = float(nodes["th"][pi])
+        xy = np.array([nodes["x"][pi], nodes["y"][pi]])
+        s_end = float(nodes["s"][pi]) + v * durs
+        out = [wrap_to_pi(ctx.path.heading_at(s_end) - th)]
+        lane_j = nodes["lane"][pi]
+        if lane_j >= 0:
+            index = ctx.lanes[lane_j][0]
+            indices = [index]
+            if side_lanes:
+                indices += ctx.state.road.network.side_lanes(index)
+            normal = np.array([-np.sin(th), np.cos(th)])
+            for li in indices:
+                lane = ctx.state.road.network.get_lane(li)
+                s_l = float(lane_local(lane, xy)[0])
+                s_q = s_l + v * durs
+                h_l = wrap_to_pi(lane_heading(lane, s_q) - th)
+                centre = lane_position(lane, s_q, 0.0)  # (D, 2)
+                dy = (centre - xy) @ normal
+                out.append(h_l)
+                out.append(h_l + np.clip(dy / (v * durs), -0.2, 0.2))
+        table = np.stack(out, axis=1)  # (D, n_targets)
+        return {float(T): table[q] for q, T in enumerate(durs)}
+
     def _edges(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int
                ) -> tuple[IntArray, FloatArray, FloatArray, IntArray, FloatArray]:
         """All (parent, primitive, goal, duration) combinations of one expansion, deduplicated.
@@ -511,30 +564,27 @@ class PrimitivePlanner:
         rows: list[FloatArray] = []
         for pi in parents:
             v = max(float(nodes["v"][pi]), 0.0)
-            th = float(nodes["th"][pi])
             logp = np.asarray(self.library.log_prior_speed(all_m, v), dtype=float)  # type: ignore[attr-defined]
-            order = np.argsort(-logp, kind="stable")[:n_prim]
-            lane_j = nodes["lane"][pi]
-            lane = ctx.lanes[lane_j][1] if lane_j >= 0 else None
-            s_lane = float(lane_local(lane, np.array([nodes["x"][pi], nodes["y"][pi]]))[0]) \
-                if lane is not None else 0.0  # type: ignore[arg-type]
-            for m in order:
-                durs = self._dur_grid[m]
-                if not root:
-                    durs = durs[len(durs) // 2: len(durs) // 2 + 1]
-                s_end = float(nodes["s"][pi]) + v * durs  # (D,)
-                aligned = [wrap_to_pi(ctx.path.heading_at(s_end) - th)]
-                if lane is not None:
-                    aligned.append(wrap_to_pi(lane_heading(lane, s_lane + v * durs) - th))  # type: ignore[arg-type]
-                v_ref = ctx.path.speed_at(s_end) - v  # (D,)
+            # applicability: the prior at this speed, and whether the primitive's heading range can follow
+            # the road over its typical duration (a left-turn primitive in a left curve)
+            need = np.array([float(wrap_to_pi(ctx.path.heading_at(float(nodes["s"][pi]) + v * float(g[len(g) // 2]))
+                                              - float(nodes["th"][pi]))) for g in self._dur_grid])
+            outside = np.maximum(self._hmin - need, 0.0) + np.maximum(need - self._hmax, 0.0)
+            order = np.argsort(-(logp - 50.0 * outside), kind="stable")[:n_prim]
+            remaining = cfg.horizon_s - float(nodes["k"][pi]) * cfg.dt
+            grids = {int(m): (self._dur_grid[m] if root else self._deep_duration(m, remaining)) for m in order}
+            all_durs = np.unique(np.concatenate(list(grids.values())))
+            targets = self._heading_targets(ctx, nodes, pi, all_durs, side_lanes=root) \
+                if cfg.lane_aligned_goals else {float(T): np.zeros(0) for T in all_durs}
+            v_ref = dict(zip(all_durs.tolist(), (ctx.path.speed_at(float(nodes["s"][pi]) + v * all_durs) - v).tolist(),
+                             strict=True))
+            for m, durs in grids.items():
+                prim = self._prims[m]
                 base_h = self._head_grid[m] if root else np.zeros(0)
                 base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
-                prim = self._prims[m]
-                for q, T in enumerate(durs):
-                    heads = np.concatenate([base_h, [a[q] for a in aligned]])
-                    heads = np.clip(heads, prim.goal_min[0], prim.goal_max[0])
-                    speeds = np.clip(np.maximum(np.concatenate([base_s, [v_ref[q]]]), -v),
-                                     prim.goal_min[1], prim.goal_max[1])
+                for T in durs.tolist():
+                    heads = np.clip(np.concatenate([base_h, targets[T]]), prim.goal_min[0], prim.goal_max[0])
+                    speeds = np.clip(np.maximum(np.append(base_s, v_ref[T]), -v), prim.goal_min[1], prim.goal_max[1])
                     gh, gs = np.meshgrid(heads, speeds, indexing="ij")
                     block = np.empty((gh.size, 6))
                     block[:, 0] = pi
@@ -545,7 +595,7 @@ class PrimitivePlanner:
                     block[:, 5] = -logp[m]
                     rows.append(block)
         table = np.concatenate(rows)
-        key = np.round(table[:, :5] * np.array([1, 1, 100, 1e4, 1e3])).astype(np.int64)
+        key = np.round(table[:, :5] * np.array([1, 1, 100, 1e3, 1e2])).astype(np.int64)
         _, first = np.unique(key, axis=0, return_index=True)
         table = table[np.sort(first)]
         return (table[:, 1].astype(np.intp), table[:, 3:5].copy(), table[:, 2].copy(),

@@ -1,0 +1,69 @@
+"""Planning time per decision of PrimitivePlanner on highway-v0 traffic.
+
+Drives a few seeded highway-v0 episodes in closed loop and times every ``plan()`` call (snapshot
+included). Prints plan_ms_p50, plan_ms_p99 and the number of decisions (one JSON object with --json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+import warnings
+
+import numpy as np
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--env", default="highway-v0")
+    parser.add_argument("--episodes", type=int, default=2)
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds of driving per episode")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    from mplib._library import toy_library
+    from planner import PlannerConfig, PrimitivePlanner, WorldState
+    from sim import TrajectoryDriver
+
+    cfg = PlannerConfig()
+    planner = PrimitivePlanner(toy_library(), cfg)
+    driver = TrajectoryDriver(args.env)
+    times: list[float] = []
+    edges: list[int] = []
+    for ep in range(args.episodes):
+        driver.reset(seed=args.seed + ep)
+        planner.reset()
+        while driver.time < args.duration - 1e-9:
+            t0 = time.perf_counter()
+            state = WorldState.from_driver(driver)
+            traj = planner.plan(state)
+            times.append((time.perf_counter() - t0) * 1e3)
+            edges.append(planner.info.edges)
+            res = driver.follow(traj, cfg.replan_period_s)
+            if res.crashed or res.terminated or res.truncated:
+                break
+    out = {
+        "benchmark": "planner",
+        "env": args.env,
+        "plan_ms_p50": float(np.percentile(times, 50)),
+        "plan_ms_p99": float(np.percentile(times, 99)),
+        "plan_ms_mean": float(np.mean(times)),
+        "decisions": len(times),
+        "edges_mean": float(np.mean(edges)),
+        "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
+                    "processor": platform.processor() or platform.machine(), "numpy": np.__version__},
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,525 @@
+"""Table 1 and Fig. 3 of Wang et al. (ITSC 2018) on the bundled real data, and a held-out generalisation test.
+
+Table 1 counts cut points per driving type: ``n1`` initial cut points (robust zero crossings of Δθ,
+:func:`mplib._cuts.initial_cuts`) and ``n2`` active cut points d* after segmentation, for the probabilistic
+segmentation (``Probs``, :class:`mplib.ProbabilisticSegmenter`) and the per-point EM-GMM baseline
+(:class:`mplib.EMGMMSegmenter`, cut wherever the point label changes), both learned on all bundled tracks with
+the same number of primitives / components and the same seed.
+
+* Type 1, "low speed with sharp turns": ``USA_Lanker-*`` tracks whose total heading change
+  |θ(end) − θ(0)| is at least 45°.
+* Type 2, "high speed with direction corrections": the comma2k19 I-280 minute and the ``USA_US101-*`` tracks.
+
+Fig. 3 draws, for a few representative tracks (the comma minute, the US-101 lane change of Fig. 2, a left and
+a right Lankershim turn), the x-y path coloured by primitive with cut markers, and Δθ(t), v(t) with the
+initial cuts (thin grey) and the active cuts d* (thick), Probs and EM-GMM side by side.
+
+The generalisation check learns both methods on a seeded, location-stratified (1 − test_fraction) share of the
+tracks (:func:`mplib._cli_learn.split_tracks`) and scores each library on the held-out rest
+(:func:`mplib.score_library`: every segment reconstructed by its most likely primitive retargeted to the
+segment's own start, goal and duration; Eq. 19-20 deviations against the shape-free point attractor).
+
+Writes into ``--out``: ``table1.md``, ``table1.json``, ``fig3_*.png``, ``generalisation.md``,
+``generalisation.json`` and ``config.json`` (the resolved configuration). Progress goes to stderr.
+
+Usage: python experiments/segmentation_table.py [--out DIR] [--seed S] [--primitives M]
+       [--test-fraction F] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mplib._cli_learn import learn, split_tracks
+from mplib._cuts import CutConfig, initial_cuts, smooth_heading_rate
+from mplib._logs import Track, load_logs
+from mplib._score import score_library
+from mplib._segment import SegmenterConfig, TrackSegmentation, segment_with_library
+from mplib.errors import DataError
+
+TURN_MIN_RAD = math.radians(45.0)  # [rad] a type-1 track turns by at least this much overall
+TYPE1 = "Type 1: low speed with sharp turns"
+TYPE2 = "Type 2: high speed with direction corrections"
+QUICK_TRACKS = 160  # tracks in --quick mode
+
+
+def log(msg: str) -> None:
+    print(f"[segmentation_table] {msg}", file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------------------------------ data
+def total_turn(track: Track) -> float:
+    """Signed total heading change θ(end) − θ(0) [rad] (the heading is unwrapped)."""
+    return float(track.heading[-1] - track.heading[0])
+
+
+def is_type1(track: Track) -> bool:
+    return track.location.startswith("USA_Lanker") and abs(total_turn(track)) >= TURN_MIN_RAD
+
+
+def is_type2(track: Track) -> bool:
+    return track.location.startswith("comma2k19") or track.location.startswith("USA_US101")
+
+
+def track_types(tracks: Sequence[Track]) -> dict[str, list[Track]]:
+    """The tracks of each Table-1 type (the other tracks belong to neither)."""
+    return {TYPE1: [t for t in tracks if is_type1(t)], TYPE2: [t for t in tracks if is_type2(t)]}
+
+
+def quick_subset(tracks: Sequence[Track], n: int, seed: int | None) -> list[Track]:
+    """A seeded subset of about ``n`` tracks: every type-1 track, the comma minute, the lane change, and more.
+
+    The rest is a location-proportional random draw, so both types and the held-out split stay populated.
+    """
+    from mplib._cli_plot import find_fig2_segments
+
+    try:  # the lane change of Fig. 2 is one of the Fig.-3 tracks
+        lane = find_fig2_segments(list(tracks))["lane_change"]["track"]
+    except DataError:
+        lane = None
+
+    def kept(t: Track) -> bool:
+        return is_type1(t) or t.location.startswith("comma2k19") or t is lane
+
+    keep = [t for t in tracks if kept(t)]
+    if n <= len(keep):
+        return keep[:n]
+    rng = np.random.default_rng(seed)
+    rest = [i for i, t in enumerate(tracks) if not kept(t)]
+    pick = set(rng.choice(rest, size=min(n - len(keep), len(rest)), replace=False).tolist())
+    chosen = {id(t) for t in keep} | {id(tracks[i]) for i in pick}
+    return [t for t in tracks if id(t) in chosen]  # original order
+
+
+# ------------------------------------------------------------------------------------------------ learning
+def learn_both(tracks: Sequence[Track], n_primitives: int, seed: int | None) -> dict[str, Any]:
+    """Fit Probs and EM-GMM on ``tracks``; returns {"probs": seg, "emgmm": seg, "seconds": {...}}."""
+    out: dict[str, Any] = {"seconds": {}}
+    for method in ("probs", "emgmm"):
+        t0 = time.perf_counter()
+        _, seg = learn(tracks, method=method, n_primitives=n_primitives, seed=seed)
+        out[method] = seg
+        out["seconds"][method] = round(time.perf_counter() - t0, 2)
+        log(f"  {method}: learned {n_primitives} primitives on {len(tracks)} tracks in "
+            f"{out['seconds'][method]:.1f} s")
+    return out
+
+
+def table1_rows(tracks: Sequence[Track], probs: Sequence[TrackSegmentation],
+                emgmm: Sequence[TrackSegmentation]) -> list[dict[str, Any]]:
+    """Cut-point counts per type; ``probs``/``emgmm`` are the training segmentations of ``tracks``."""
+    by_key_p = {s.key: s for s in probs}
+    by_key_e = {s.key: s for s in emgmm}
+    rows = []
+    for name, members in track_types(tracks).items():
+        dur = float(sum(t.duration for t in members))
+        n1 = int(sum(by_key_p[t.key].n1 for t in members))
+        n2p = int(sum(by_key_p[t.key].n2 for t in members))
+        n2e = int(sum(by_key_e[t.key].n2 for t in members))
+        speeds = np.concatenate([t.speed for t in members]) if members else np.zeros(1)
+        turns = np.array([abs(math.degrees(total_turn(t))) for t in members]) if members else np.zeros(1)
+        rows.append({
+            "type": name, "n_tracks": len(members), "duration_s": round(dur, 1),
+            "mean_speed_mps": round(float(speeds.mean()), 2),
+            "median_abs_turn_deg": round(float(np.median(turns)), 1),
+            "n1": n1, "n2_probs": n2p, "n2_emgmm": n2e,
+            "n1_per_track": round(n1 / max(len(members), 1), 2),
+            "n2_probs_per_track": round(n2p / max(len(members), 1), 2),
+            "n2_emgmm_per_track": round(n2e / max(len(members), 1), 2),
+            "n1_per_10s": round(10.0 * n1 / max(dur, 1e-9), 2),
+            "n2_probs_per_10s": round(10.0 * n2p / max(dur, 1e-9), 2),
+            "n2_emgmm_per_10s": round(10.0 * n2e / max(dur, 1e-9), 2),
+        })
+    return rows
+
+
+def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
+    cuts = settings["cuts"]
+    head = ("| Type | tracks | duration [s] | mean v [m/s] | n1 | n2 (Probs) | n2 (EM-GMM) "
+            "| n1 / 10 s | n2 Probs / 10 s | n2 EM-GMM / 10 s |")
+    lines = [
+        "# Table 1: initial and active cut points per driving type",
+        "",
+        head,
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        lines.append(f"| {r['type']} | {r['n_tracks']} | {r['duration_s']:.1f} | {r['mean_speed_mps']:.1f} "
+                     f"| {r['n1']} | {r['n2_probs']} | {r['n2_emgmm']} | {r['n1_per_10s']:.2f} "
+                     f"| {r['n2_probs_per_10s']:.2f} | {r['n2_emgmm_per_10s']:.2f} |")
+    lines += [
+        "",
+        "*n1*: initial cut points, the robust zero crossings of the course deviation Δθ (Savitzky-Golay "
+        f"{cuts['smooth_window_s']:g} s window, dead band {cuts['dead_band_rad_s']:g} rad/s, shortest "
+        f"segment {cuts['min_segment_s']:g} s). *n2*: active cut points d* of the "
+        "final segmentation, summed over the type's tracks. *Probs*: probabilistic segmentation (EM over the "
+        "initial cut points, MAP decoding), which can only deactivate initial cuts (n2 ≤ n1). *EM-GMM*: a "
+        "Gaussian mixture on the per-point features [Δθ(t), v(t)], cut wherever the most likely component "
+        "changes (it ignores the initial cuts). "
+        f"Both learned on {settings['scope']} {settings['n_tracks']} bundled tracks "
+        f"({settings['hours']:.2f} h; NGSIM US-101, Lankershim, Peachtree and the comma2k19 I-280 minute) with M = {settings['n_primitives']} "
+        f"primitives / components, seed {settings['seed']}, p_c = {settings['p_c']}, max span "
+        f"{settings['max_span']} initial segments, {settings['n_basis']} DMP basis functions. Type 1: "
+        "USA_Lanker-* tracks with |θ(end) − θ(0)| ≥ 45°; type 2: the comma2k19 minute and the USA_US101-* "
+        "tracks.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ Fig. 3
+def representative_tracks(tracks: Sequence[Track]) -> list[tuple[str, str, Track]]:
+    """(file stem, title, track) of the Fig.-3 tracks present in ``tracks``."""
+    from mplib._cli_plot import find_fig2_segments
+
+    out: list[tuple[str, str, Track]] = []
+    comma = [t for t in tracks if t.location.startswith("comma2k19")]
+    if comma:
+        out.append(("comma_i280", "comma2k19 I-280 minute (type 2)", comma[0]))
+    try:
+        lane = find_fig2_segments([t for t in tracks if t.location.startswith("USA_US101")]
+                                  + [t for t in tracks if is_type1(t)])["lane_change"]["track"]
+        out.append(("us101_lane_change", "US-101 lane change (type 2, the track of Fig. 2)", lane))
+    except DataError:
+        log("  no US-101 lane change in this subset; Fig. 3 goes without it")
+    # the sharpest left and right turn among the type-1 tracks with at least two initial cuts (a turn
+    # without a sign change of Δθ has nothing to segment), else among all type-1 tracks
+    t1 = [t for t in tracks if is_type1(t)]
+    rich = [t for t in t1 if len(initial_cuts(t)) >= 2]
+    for stem, side, sign in (("lankershim_left_turn", "left", 1.0), ("lankershim_right_turn", "right", -1.0)):
+        pool = [t for t in rich if sign * total_turn(t) > 0] or [t for t in t1 if sign * total_turn(t) > 0]
+        if pool:
+            t = max(pool, key=lambda tr: sign * total_turn(tr))
+            out.append((stem, f"Lankershim {side} turn {math.degrees(total_turn(t)):.0f}° (type 1)", t))
+    return out
+
+
+def _local_frame(track: Track) -> tuple[np.ndarray, np.ndarray]:
+    """Positions relative to the start, rotated so that the start-to-end chord points along +x' [m]."""
+    dx, dy = track.x - track.x[0], track.y - track.y[0]
+    ang = math.atan2(dy[-1], dx[-1]) if math.hypot(dx[-1], dy[-1]) > 1.0 else float(track.heading[0])
+    c, s = math.cos(-ang), math.sin(-ang)
+    return c * dx - s * dy, s * dx + c * dy
+
+
+def _colours(m: int) -> list[Any]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab20" if m > 10 else "tab10"]
+    return [cmap(i % cmap.N) for i in range(m)]
+
+
+def plot_fig3(track: Track, title: str, segs: dict[str, TrackSegmentation], libs: dict[str, Any],
+              path: Path, cut_config: CutConfig | None = None) -> dict[str, Any]:
+    """Draw one track's segmentation by both methods side by side; returns a JSON-able summary."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    cfg = cut_config if cut_config is not None else CutConfig()
+    xl, yl = _local_frame(track)
+    t = track.t - track.t[0]
+    dtheta = np.degrees(np.r_[0.0, np.diff(track.heading)])  # [deg per step]
+    rate = np.degrees(smooth_heading_rate(track, cfg))  # [deg/s]
+    init = initial_cuts(track, cfg)
+    ext_x, ext_y = float(np.ptp(xl)), float(np.ptp(yl))
+    equal = ext_y >= 0.08 * max(ext_x, 1e-9)
+
+    fig = plt.figure(figsize=(15, 11.5), constrained_layout=True)
+    gs = fig.add_gridspec(4, 2, height_ratios=[2.3, 1.2, 1.2, 0.55])
+    names = {"probs": "Probs (probabilistic segmentation)", "emgmm": "EM-GMM (per-point mixture)"}
+    prefix = {"probs": "P", "emgmm": "C"}
+    summary: dict[str, Any] = {"track": list(track.key), "n_states": track.n, "n1": int(len(init)),
+                               "duration_s": round(track.duration, 2)}
+    for col, method in enumerate(("probs", "emgmm")):
+        seg, lib = segs[method], libs[method]
+        colours = _colours(len(lib))
+        ax_xy = fig.add_subplot(gs[0, col])
+        ax_dt = fig.add_subplot(gs[1, col])
+        ax_v = fig.add_subplot(gs[2, col], sharex=ax_dt)
+        ax_leg = fig.add_subplot(gs[3, col])
+        ax_leg.axis("off")
+        for (a, b), lab in zip(seg.bounds, seg.labels, strict=True):
+            colour = colours[int(lab)]
+            ax_xy.plot(xl[a:b + 1], yl[a:b + 1], "-", color=colour, lw=3.0, solid_capstyle="butt")
+            for ax in (ax_dt, ax_v):
+                ax.axvspan(t[a], t[b], color=colour, alpha=0.28, lw=0)
+        ax_xy.plot(xl[init], yl[init], "|", color="0.45", ms=12, mew=1.2)
+        many = seg.n2 > 40  # EM-GMM cuts every few samples: thinner marks keep the signals visible
+        cut_lw = 0.9 if many else 2.4
+        ax_xy.plot(xl[seg.cuts], yl[seg.cuts], "o", mfc="white", mec="black", ms=4 if many else 7,
+                   mew=1.0 if many else 1.6)
+        ax_xy.plot(xl[0], yl[0], ">", color="black", ms=9)
+        ax_xy.set_xlabel("along start→end chord x' [m]")
+        if equal:
+            ax_xy.set_aspect("equal", adjustable="datalim")
+            ax_xy.set_ylabel("across y' [m]")
+        else:
+            ax_xy.set_ylabel("across y' [m] (axis stretched)")
+        kind = "label-change cuts" if method == "emgmm" else "active cuts"
+        ax_xy.set_title(f"{names[method]}: n1 = {len(init)}, n2 = {seg.n2} {kind}", fontsize=11, loc="left")
+        ax_dt.plot(t, dtheta, color="tab:blue", lw=0.8, alpha=0.8, label="Δθ(t), raw (left axis)")
+        ax_dt.axhline(0.0, color="0.3", lw=0.6)
+        ax_dt.set_ylabel(f"Δθ [° per {track.dt:g} s step]", color="tab:blue")
+        # the detector's smoothed rate is orders of magnitude below the raw noise on freeways: own axis
+        ax_rate = ax_dt.twinx()
+        ax_rate.plot(t, rate, color="black", lw=1.3, label="smoothed θ̇, cut detector (right axis)")
+        top = 1.15 * max(float(np.max(np.abs(rate))), 1e-6)
+        ax_rate.set_ylim(-top, top)
+        ax_rate.set_ylabel("smoothed θ̇ [°/s]")
+        ax_v.plot(t, track.speed, color="tab:red", lw=1.4, label="v(t)")
+        ax_v.set_ylabel("v [m/s]")
+        ax_v.set_xlabel("t [s]")
+        for ax in (ax_dt, ax_v):
+            for c in init:
+                ax.axvline(t[c], color="0.55", lw=0.8)
+            for c in seg.cuts:
+                ax.axvline(t[c], color="black", lw=cut_lw)
+            ax.set_xlim(t[0], t[-1])
+            ax.grid(alpha=0.25)
+        ax_dt.tick_params(labelbottom=False)
+        lo, hi = np.percentile(dtheta, [0.5, 99.5])
+        top = 1.1 * max(abs(lo), abs(hi), 1e-3)
+        ax_dt.set_ylim(-top, top)
+        used = sorted({int(v) for v in seg.labels})
+        handles: list[Any] = [
+            Line2D([], [], color="0.55", lw=0.8, marker="|", ms=10, label="initial cut (n1)"),
+            Line2D([], [], color="black", lw=cut_lw, marker="o", mfc="white", ms=7, label=f"{kind} d* (n2)"),
+        ]
+        handles += ax_dt.get_legend_handles_labels()[0] + ax_rate.get_legend_handles_labels()[0]
+        handles.append(Line2D([], [], color="tab:red", lw=1.4, label="v(t)"))
+        handles += [Patch(color=colours[m], alpha=0.7,
+                          label=f"{prefix[method]}{m}: {lib.primitives[m].description}") for m in used[:12]]
+        if len(used) > 12:
+            handles.append(Patch(color="white", label=f"… and {len(used) - 12} more"))
+        ax_leg.legend(handles=handles, loc="upper left", ncol=2, fontsize=7.5, frameon=False)
+        summary[method] = {"n2": seg.n2, "labels": [int(v) for v in seg.labels],
+                           "n_primitives_used": len(used)}
+    fig.suptitle(f"Fig. 3 — {title}: {track.location}/{track.scenario}/{track.track_id}, "
+                 f"{track.duration:.1f} s, mean speed {track.speed.mean():.1f} m/s, total turn "
+                 f"{math.degrees(total_turn(track)):.0f}°", fontsize=12)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    summary["png"] = path.name
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- generalisation
+SCORE_KEYS = ("n_segments", "d_pos_m", "d_pos_p95_m", "d_vel_mps", "d_pos_shapefree_m",
+              "d_pos_p95_shapefree_m", "d_vel_shapefree_mps", "d_pos_ratio", "loglik_per_point", "n1", "n2")
+
+
+def generalisation(tracks: Sequence[Track], test_fraction: float, n_primitives: int,
+                   seed: int | None) -> dict[str, Any]:
+    """Learn both methods on a seeded stratified split and score them on the held-out tracks."""
+    train, test = split_tracks(tracks, test_fraction, seed)
+    log(f"generalisation: {len(train)} training / {len(test)} held-out tracks")
+    fits = learn_both(train, n_primitives, seed)
+    rows: dict[str, dict[str, Any]] = {}
+    t0 = time.perf_counter()
+    rows["probs"] = score_library(fits["probs"].library_, test)
+    # the same scoring for both: MAP segmentation of the held-out tracks under each library
+    rows["emgmm"] = score_library(fits["emgmm"].library_, test)
+    # and EM-GMM with its own per-point label-change segmentation of the held-out tracks
+    rows["emgmm_own_cuts"] = score_library(fits["emgmm"].library_, test, fits["emgmm"].segment(test))
+    log(f"  scored in {time.perf_counter() - t0:.1f} s")
+    methods = {k: {kk: v[kk] for kk in SCORE_KEYS} for k, v in rows.items()}
+    dt_by_key = {t.key: t.dt for t in test}
+    segmentations = {"probs": segment_with_library(fits["probs"].library_, test),
+                     "emgmm": segment_with_library(fits["emgmm"].library_, test),
+                     "emgmm_own_cuts": fits["emgmm"].segment(test)}
+    for k, segs in segmentations.items():  # score_library skips segments of fewer than 3 samples
+        durs = np.concatenate([(s.bounds[:, 1] - s.bounds[:, 0]) * dt_by_key[s.key] for s in segs])
+        methods[k]["n_segments_all"] = int(durs.size)
+        methods[k]["median_segment_s"] = round(float(np.median(durs)), 3)
+    return {"n_train": len(train), "n_test": len(test), "test_fraction": test_fraction, "seed": seed,
+            "n_primitives": n_primitives, "train_seconds": fits["seconds"], "methods": methods,
+            "target": {"d_pos_ratio_probs_max": 0.5,
+                       "met": bool(rows["probs"]["d_pos_ratio"] <= 0.5)}}
+
+
+def generalisation_markdown(res: dict[str, Any]) -> str:
+    label = {"probs": "Probs", "emgmm": "EM-GMM (MAP segmentation under its library)",
+             "emgmm_own_cuts": "EM-GMM (its own label-change cuts)"}
+    lines = [
+        "# Generalisation: held-out reconstruction",
+        "",
+        "| method | segments scored / all | median segment [s] | d_pos [m] | d_pos p95 [m] | d_vel [m/s] "
+        "| shape-free d_pos [m] | shape-free d_pos p95 [m] | shape-free d_vel [m/s] | d_pos / shape-free | log-lik / point |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for key, r in res["methods"].items():
+        lines.append(f"| {label[key]} | {r['n_segments']} / {r['n_segments_all']} "
+                     f"| {r['median_segment_s']:.2f} | {r['d_pos_m']:.3f} | {r['d_pos_p95_m']:.3f} "
+                     f"| {r['d_vel_mps']:.3f} | {r['d_pos_shapefree_m']:.3f} "
+                     f"| {r['d_pos_p95_shapefree_m']:.3f} | {r['d_vel_shapefree_mps']:.3f} "
+                     f"| {r['d_pos_ratio']:.2f} | {r['loglik_per_point']:.3f} |")
+    ok = "met" if res["target"]["met"] else "NOT met"
+    lines += [
+        "",
+        f"Learned on {res['n_train']} tracks, scored on {res['n_test']} held-out tracks (seeded split "
+        f"{1 - res['test_fraction']:.2f}/{res['test_fraction']:.2f}, stratified by location, "
+        f"seed {res['seed']}), "
+        f"M = {res['n_primitives']}. Each held-out segment is reconstructed by its most likely primitive "
+        "retargeted to the segment's own start, goal g and duration T; positions are integrated from heading "
+        "and speed. d_pos, d_vel: mean position and velocity-vector errors over a segment's samples "
+        "(Eq. 19-20), averaged over the segments of at least 3 samples (p95: 95th percentile over "
+        "segments). Shape-free: same g and T with zero forcing term (a critically damped point attractor) on the same segments. Log-likelihood per point: "
+        "log Z of the held-out tracks under the library, per sample (the last EM-GMM row shares it with the "
+        "row above since it is a property of the library, not of the segmentation). "
+        f"Target d_pos / shape-free ≤ 0.5 for Probs: {ok} ({res['methods']['probs']['d_pos_ratio']:.2f}).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ driver
+def versions() -> dict[str, str]:
+    import matplotlib
+    import scipy
+    import sklearn
+
+    import mplib
+
+    out = {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+           "scikit-learn": sklearn.__version__, "matplotlib": matplotlib.__version__,
+           "mplib": mplib.__version__, "platform": platform.platform()}
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, check=True,
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=Path(__file__).resolve().parent,
+                               check=True, capture_output=True, text=True, timeout=10).stdout.strip()
+        out["git_commit"] = rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(type(obj).__name__)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    started = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tracks, report = load_logs()
+    if args.quick:
+        tracks = quick_subset(tracks, QUICK_TRACKS, args.seed)
+    hours = sum(t.duration for t in tracks) / 3600.0
+    log(f"loaded {len(tracks)} tracks ({hours:.2f} h) from {', '.join(Path(f).name for f in report.files)}")
+    seg_cfg = SegmenterConfig(n_primitives=args.primitives)
+    config = {"script": "experiments/segmentation_table.py", "args": vars(args), "seed": args.seed,
+              "n_primitives": args.primitives, "test_fraction": args.test_fraction, "quick": args.quick,
+              "data": {"files": report.files, "n_tracks": len(tracks), "hours": round(hours, 4),
+                       "tracks_skipped": report.n_tracks_skipped},
+              "type_definitions": {TYPE1: "location USA_Lanker-* and |theta(end) - theta(0)| >= 45 deg",
+                                   TYPE2: "location comma2k19* or USA_US101-*"},
+              "segmenter_config": seg_cfg.to_dict(),
+              "emgmm": {"n_components": args.primitives, "seed": args.seed, "max_iter": 200,
+                        "covariance_type": "full", "features": "[dtheta(t), v(t)] per point"},
+              "versions": versions()}
+    (out / "config.json").write_text(json.dumps(config, indent=1, default=_json) + "\n")
+
+    log("Table 1: learning Probs and EM-GMM on all tracks")
+    fits = learn_both(tracks, args.primitives, args.seed)
+    rows = table1_rows(tracks, fits["probs"].segmentations_, fits["emgmm"].segmentations_)
+    settings = {"cuts": seg_cfg.to_dict()["cuts"], "n_tracks": len(tracks), "hours": hours,
+                "scope": "a seeded --quick subset of" if args.quick else "all",
+                "n_primitives": args.primitives, "seed": args.seed, "p_c": seg_cfg.p_c,
+                "max_span": seg_cfg.max_span, "n_basis": seg_cfg.dmp.n_basis}
+    (out / "table1.md").write_text(table1_markdown(rows, settings))
+    t1 = {"rows": rows, "settings": settings, "train_seconds": fits["seconds"],
+          "all_tracks": {"n1": int(sum(s.n1 for s in fits["probs"].segmentations_)),
+                         "n2_probs": int(sum(s.n2 for s in fits["probs"].segmentations_)),
+                         "n2_emgmm": int(sum(s.n2 for s in fits["emgmm"].segmentations_))}}
+    (out / "table1.json").write_text(json.dumps(t1, indent=1, default=_json) + "\n")
+    log(f"  wrote {out / 'table1.md'}")
+
+    log("Fig. 3: segmentation plots")
+    by_key = {m: {s.key: s for s in fits[m].segmentations_} for m in ("probs", "emgmm")}
+    libs = {m: fits[m].library_ for m in ("probs", "emgmm")}
+    figs = []
+    for stem, title, trk in representative_tracks(tracks):
+        summary = plot_fig3(trk, title, {m: by_key[m][trk.key] for m in by_key}, libs,
+                            out / f"fig3_{stem}.png", seg_cfg.cuts)
+        figs.append(summary)
+        log(f"  wrote {out / summary['png']} (n1 = {summary['n1']}, n2 Probs = {summary['probs']['n2']}, "
+            f"n2 EM-GMM = {summary['emgmm']['n2']})")
+    t1["fig3"] = figs
+    (out / "table1.json").write_text(json.dumps(t1, indent=1, default=_json) + "\n")
+
+    gen = generalisation(tracks, args.test_fraction, args.primitives, args.seed)
+    (out / "generalisation.json").write_text(json.dumps(gen, indent=1, default=_json) + "\n")
+    (out / "generalisation.md").write_text(generalisation_markdown(gen))
+    log(f"  wrote {out / 'generalisation.md'}")
+    config["seconds"] = round(time.perf_counter() - started, 1)
+    (out / "config.json").write_text(json.dumps(config, indent=1, default=_json) + "\n")
+    log(f"done in {config['seconds']:.0f} s")
+    return {"table1": t1, "generalisation": gen, "config": config}
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an int >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an int >= 1, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="results/segmentation",
+                   help="output folder [default: results/segmentation]")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of EM, EM-GMM and the train/test split [default: 0]")
+    p.add_argument("--primitives", type=_positive_int, default=16,
+                   help="library size M = EM-GMM components [default: 16]")
+    p.add_argument("--test-fraction", type=_fraction, default=0.25,
+                   help="held-out share of each location's tracks [default: 0.25]")
+    p.add_argument("--quick", action="store_true",
+                   help=f"use a seeded subset of about {QUICK_TRACKS} tracks (all type-1 tracks kept)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    res = run(args)
+    print(json.dumps({"out": str(args.out), "table1": res["table1"]["rows"],
+                      "generalisation": res["generalisation"]["methods"]}, default=_json))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
