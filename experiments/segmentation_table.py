@@ -168,7 +168,8 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         "Gaussian mixture on the per-point features [Δθ(t), v(t)], cut wherever the most likely component "
         "changes (it ignores the initial cuts). "
         f"Both learned on {settings['scope']} {settings['n_tracks']} bundled tracks "
-        f"({settings['hours']:.2f} h; NGSIM US-101, Lankershim, Peachtree and the comma2k19 I-280 minute) with M = {settings['n_primitives']} "
+        f"({settings['hours']:.2f} h; NGSIM US-101, Lankershim, Peachtree and the comma2k19 I-280 minute) "
+        f"with M = {settings['n_primitives']} "
         f"primitives / components, seed {settings['seed']}, p_c = {settings['p_c']}, max span "
         f"{settings['max_span']} initial segments, {settings['n_basis']} DMP basis functions. Type 1: "
         "USA_Lanker-* tracks with |θ(end) − θ(0)| ≥ 45°; type 2: the comma2k19 minute and the USA_US101-* "
@@ -206,9 +207,13 @@ def representative_tracks(tracks: Sequence[Track]) -> list[tuple[str, str, Track
 
 
 def _local_frame(track: Track) -> tuple[np.ndarray, np.ndarray]:
-    """Positions relative to the start, rotated so that the start-to-end chord points along +x' [m]."""
+    """Positions relative to the start in the frame of the initial course (+x' along it, +y' to the left) [m].
+
+    The initial course is the median heading of the first second; a lane change then shows as its lateral
+    shift and a turn as its corner (a start-to-end chord frame would absorb the shift of a lane change).
+    """
     dx, dy = track.x - track.x[0], track.y - track.y[0]
-    ang = math.atan2(dy[-1], dx[-1]) if math.hypot(dx[-1], dy[-1]) > 1.0 else float(track.heading[0])
+    ang = float(np.median(track.heading[:max(2, int(round(1.0 / track.dt)))]))
     c, s = math.cos(-ang), math.sin(-ang)
     return c * dx - s * dy, s * dx + c * dy
 
@@ -264,12 +269,12 @@ def plot_fig3(track: Track, title: str, segs: dict[str, TrackSegmentation], libs
         ax_xy.plot(xl[seg.cuts], yl[seg.cuts], "o", mfc="white", mec="black", ms=4 if many else 7,
                    mew=1.0 if many else 1.6)
         ax_xy.plot(xl[0], yl[0], ">", color="black", ms=9)
-        ax_xy.set_xlabel("along start→end chord x' [m]")
+        ax_xy.set_xlabel("along the initial course x' [m]")
         if equal:
             ax_xy.set_aspect("equal", adjustable="datalim")
-            ax_xy.set_ylabel("across y' [m]")
+            ax_xy.set_ylabel("left of the initial course y' [m]")
         else:
-            ax_xy.set_ylabel("across y' [m] (axis stretched)")
+            ax_xy.set_ylabel("left of the initial course y' [m]\n(axis stretched)")
         kind = "label-change cuts" if method == "emgmm" else "active cuts"
         ax_xy.set_title(f"{names[method]}: n1 = {len(init)}, n2 = {seg.n2} {kind}", fontsize=11, loc="left")
         ax_dt.plot(t, dtheta, color="tab:blue", lw=0.8, alpha=0.8, label="Δθ(t), raw (left axis)")
@@ -360,7 +365,8 @@ def generalisation_markdown(res: dict[str, Any]) -> str:
         "# Generalisation: held-out reconstruction",
         "",
         "| method | segments scored / all | median segment [s] | d_pos [m] | d_pos p95 [m] | d_vel [m/s] "
-        "| shape-free d_pos [m] | shape-free d_pos p95 [m] | shape-free d_vel [m/s] | d_pos / shape-free | log-lik / point |",
+        "| shape-free d_pos [m] | shape-free d_pos p95 [m] | shape-free d_vel [m/s] | d_pos / shape-free "
+        "| log-lik / point |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for key, r in res["methods"].items():
@@ -379,7 +385,8 @@ def generalisation_markdown(res: dict[str, Any]) -> str:
         "retargeted to the segment's own start, goal g and duration T; positions are integrated from heading "
         "and speed. d_pos, d_vel: mean position and velocity-vector errors over a segment's samples "
         "(Eq. 19-20), averaged over the segments of at least 3 samples (p95: 95th percentile over "
-        "segments). Shape-free: same g and T with zero forcing term (a critically damped point attractor) on the same segments. Log-likelihood per point: "
+        "segments). Shape-free: same g and T with zero forcing term (a critically damped point attractor) "
+        "on the same segments. Log-likelihood per point: "
         "log Z of the held-out tracks under the library, per sample (the last EM-GMM row shares it with the "
         "row above since it is a property of the library, not of the segmentation). "
         f"Target d_pos / shape-free ≤ 0.5 for Probs: {ok} ({res['methods']['probs']['d_pos_ratio']:.2f}).",

@@ -49,12 +49,12 @@ class PlannerConfig:
     replan_period_s: float = 0.4  # [s] closed loop executes this much of each plan, then replans
     dt: float = 0.1  # [s] rollout / collision-check time step
     max_depth: int = 2  # [-] maximum number of primitives in a sequence
-    beam_width: int = 6  # [-] nodes kept per depth level
+    beam_width: int = 4  # [-] nodes kept per depth level
     max_expansions: int = 16  # [-] node expansions per plan() call (root included)
-    max_primitives: int = 6  # [-] most applicable primitives (by log-prior) offered at a node
+    max_primitives: int = 4  # [-] most applicable primitives (by log-prior) offered at a node
     max_primitives_deep: int = 3  # [-] primitives offered at nodes below the root
     n_goal_speed_deep: int = 2  # [-] speed-goal grid points below the root (plus the reference-speed goal)
-    n_goal_heading: int = 3  # [-] heading-goal grid points per primitive, within [goal_min, goal_max]
+    n_goal_heading: int = 1  # [-] heading-goal grid points per primitive, within [goal_min, goal_max]
     n_goal_speed: int = 3  # [-] speed-goal grid points per primitive, within [goal_min, goal_max]
     n_duration: int = 2  # [-] duration grid points per primitive, within [duration_min, duration_max]
     min_edge_s: float = 1.0  # [s] shortest edge duration offered (within each primitive's range)
@@ -73,8 +73,8 @@ class PlannerConfig:
     margin_lat: float = 0.3  # [m] added to each vehicle's half-width in the collision check
     margin_growth: float = 0.3  # [m/s] extra longitudinal margin per second of prediction time
     offroad_margin: float = 0.0  # [m] tolerated excess of the ego centre beyond a lane edge
-    ttc_margin_s: float = 3.0  # [s] time-to-collision below which the TTC cost applies
-    headway_s: float = 1.0  # [s] time headway to a leader below which the TTC cost applies
+    ttc_margin_s: float = 2.0  # [s] time-to-collision below which the TTC cost applies
+    headway_s: float = 0.6  # [s] time headway to a leader below which the TTC cost applies
     perception_range: float = 150.0  # [m] other vehicles farther than this are ignored
     # --- cost weights -------------------------------------------------------------------------
     w_progress: float = 1.0  # per [m] of progress deficit vs. the reference speed
@@ -93,16 +93,16 @@ class PlannerConfig:
                 "max_primitives": (1, 1000), "max_primitives_deep": (1, 1000), "n_goal_speed_deep": (1, 50),
                 "n_goal_heading": (1, 50), "n_goal_speed": (1, 50),
                 "n_duration": (1, 50)}
-        for name, (low, high) in ints.items():
-            _check_range(name, getattr(self, name), low, high, integer=True)
-        positive = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
+        for name, (ilow, ihigh) in ints.items():
+            _check_range(name, getattr(self, name), ilow, ihigh, integer=True)
+        positive: dict[str, float] = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
                     "max_lat_acc": 50.0, "comfort_lat_acc": 50.0, "comfort_decel": 20.0,
                     "emergency_decel": 20.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
                     "perception_range": 10000.0, "min_edge_s": 60.0, "max_edge_s": 60.0}
         for name, high in positive.items():
             _check_range(name, getattr(self, name), 0.0, high, low_open=True)
-        nonneg = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0, "offroad_margin": 20.0,
-                  "headway_s": 60.0}
+        nonneg: dict[str, float] = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0,
+                                    "offroad_margin": 20.0, "headway_s": 60.0}
         for name, high in nonneg.items():
             _check_range(name, getattr(self, name), 0.0, high)
         for f in fields(self):

@@ -73,7 +73,7 @@ class Prediction:
         return int(self.xy.shape[0])
 
     def select(self, mask: NDArray[np.bool_]) -> Prediction:
-        """The sub-prediction of the vehicles where ``mask`` (shape (N,)) is true."""
+        """Return the sub-prediction of the vehicles where ``mask`` (shape (N,)) is true."""
         idx = np.flatnonzero(mask)
         return Prediction(times=self.times, xy=self.xy[idx], heading=self.heading[idx], speed=self.speed[idx],
                           length=self.length[idx], width=self.width[idx],

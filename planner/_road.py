@@ -106,16 +106,16 @@ def lane_position(lane: AbstractLane, s: FloatArray, r: FloatArray | float = 0.0
         World positions [m].
     """
     s = np.asarray(s, dtype=np.float64)
-    r = np.broadcast_to(np.asarray(r, dtype=np.float64), s.shape)
+    rr: FloatArray = np.array(np.broadcast_to(np.asarray(r, dtype=np.float64), s.shape))
     if isinstance(lane, StraightLane):
         if isinstance(lane, SineLane):
-            r = r + lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
-        return lane.start + s[..., None] * lane.direction + r[..., None] * lane.direction_lateral
+            rr = rr + lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        return lane.start + s[..., None] * lane.direction + rr[..., None] * lane.direction_lateral
     if isinstance(lane, CircularLane):
         phi = lane.direction * s / lane.radius + lane.start_phase
-        rad = lane.radius - r * lane.direction
+        rad = lane.radius - rr * lane.direction
         return lane.center + np.stack([rad * np.cos(phi), rad * np.sin(phi)], axis=-1)
-    flat_s, flat_r = s.ravel(), r.ravel()
+    flat_s, flat_r = s.ravel(), rr.ravel()
     out = np.array([lane.position(a, b) for a, b in zip(flat_s, flat_r, strict=True)], dtype=np.float64)
     return out.reshape(*s.shape, 2)
 
@@ -240,17 +240,17 @@ class ReferencePath:
         return best_s, best_lat
 
     def speed_at(self, s: FloatArray) -> FloatArray:
-        """Reference speed at arc lengths ``s`` [m] (any shape) [m/s]."""
+        """Return the reference speed at arc lengths ``s`` [m] (any shape) [m/s]."""
         return np.interp(s, self.s, self.v_ref)
 
     def heading_at(self, s: FloatArray) -> FloatArray:
-        """Path heading at arc lengths ``s`` [m] (any shape) [rad]."""
+        """Return the path heading at arc lengths ``s`` [m] (any shape) [rad]."""
         return np.interp(s, self.s, self.heading)
 
 
 def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | None,
                position: FloatArray) -> LaneIndex | None:
-    """The lane after ``index`` along ``route`` (consumed in place) or the closest continuation."""
+    """Return the lane after ``index`` along ``route`` (consumed in place) or the closest continuation."""
     _from, _to, _id = index
     if _to not in network.graph or not network.graph[_to]:
         return None
@@ -271,7 +271,7 @@ def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | 
 
 def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
                     route: list[LaneIndex]) -> LaneIndex:
-    """The ego's lane if its road is on the route, else the closest lane of a route road."""
+    """Return the ego's lane if its road is on the route, else the closest lane of a route road."""
     if any(r[:2] == lane_index[:2] for r in route):
         return lane_index
     best: tuple[float, LaneIndex] | None = None
@@ -322,7 +322,7 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
         road ends.
     """
     pos = np.asarray(position, dtype=np.float64)
-    route_left = [tuple(r) for r in route] if route else None
+    route_left: list[LaneIndex] | None = [(r[0], r[1], r[2]) for r in route] if route else None
     if route_left:
         lane_index = _start_on_route(network, lane_index, pos, route_left)
         k = next(i for i, r in enumerate(route_left) if r[:2] == lane_index[:2])

@@ -72,6 +72,9 @@ class SearchContext:
     exempt_follower : ndarray of bool, shape (N,)
         Road users behind the ego in its own lane (they brake for it; not checked while the ego stays in
         that lane).
+    lane_boxes : ndarray of shape (L, 4)
+        Axis-aligned boxes ``[xmin, ymin, xmax, ymax]`` [m] around each nearby lane, inflated by its half
+        width and a vehicle length (a cheap pre-test of the lane queries).
     """
 
     state: WorldState
@@ -79,6 +82,7 @@ class SearchContext:
     lanes: list[tuple[tuple[str, str, int], object]]
     prediction: Prediction
     exempt_follower: NDArray[np.bool_]
+    lane_boxes: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -104,7 +108,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                           comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
-    times = np.arange(n_k) * config.dt
+    times = np.arange(n_k, dtype=np.float64) * config.dt
     prediction = predict_constant_speed(state, times, max_range=config.perception_range)
     exempt = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
@@ -113,8 +117,29 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         if li is not None and li == state.ego_lane_index:
             s_o, _ = lane_local(ego_lane, prediction.xy[i, 0])
             exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
-    return SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,  # type: ignore[arg-type]
-                         exempt_follower=exempt)
+    boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
+    return SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
+                         exempt_follower=exempt, lane_boxes=boxes)
+
+
+_BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
+
+
+def _lane_box(lane: object) -> FloatArray:
+    """Inflated bounding box of a lane's centre line (cached per lane object)."""
+    hit = _BOX_CACHE.get(id(lane))
+    if hit is not None and hit[0] is lane:
+        return hit[1]
+    length = float(lane.length)  # type: ignore[attr-defined]
+    extra = float(lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
+    s = np.linspace(-extra, length + extra, max(int(length / 2.0), 2) + 2)
+    pts = lane_position(lane, s, 0.0)
+    pad = 0.5 * float(lane.width_at(0.0)) + 1.0  # type: ignore[attr-defined]
+    box = np.array([pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad])
+    if len(_BOX_CACHE) > 4096:
+        _BOX_CACHE.clear()
+    _BOX_CACHE[id(lane)] = (lane, box)
+    return box
 
 
 @dataclass
@@ -246,7 +271,7 @@ class PrimitivePlanner:
         return grids
 
     def _deep_duration(self, m: int, remaining: float) -> FloatArray:
-        """The shortest grid duration of primitive m that reaches the horizon (else its longest)."""
+        """Return the shortest grid duration of primitive m that reaches the horizon (else its longest)."""
         g = self._dur_grid[m]
         ok = g[g >= remaining - 1e-9]
         return ok[:1] if ok.size else g[-1:]
@@ -318,8 +343,8 @@ class PrimitivePlanner:
         root_lane = self._nearest_lane(np.array([[x, y]]), np.array([th]))[0][0]
         # node table (struct of lists): state, rates, time index, cost, parent, edge
         nodes: dict[str, list] = {"x": [x], "y": [y], "th": [th], "v": [v], "w": [float(yd0[0])],
-                                  "a": [float(yd0[1])], "k": [0], "cost": [0.0], "parent": [-1], "s": [float(s_root[0])],
-                                  "lane": [int(root_lane)], "edge": [None], "depth": [0]}
+                                  "a": [float(yd0[1])], "k": [0], "cost": [0.0], "parent": [-1],
+                                  "s": [float(s_root[0])], "lane": [int(root_lane)], "edge": [None], "depth": [0]}
         frontier = [0]
         leaves: list[tuple[float, int]] = []
         horizon_k = int(round(cfg.horizon_s / cfg.dt))
@@ -332,7 +357,8 @@ class PrimitivePlanner:
             if depth == 0 and not children:
                 info.expansions = expansions
                 return None
-            complete, open_ = [], []
+            complete: list[int] = []
+            open_: list[int] = []
             for ci in children:
                 (complete if nodes["k"][ci] >= horizon_k else open_).append(ci)
             for ci in complete:
@@ -399,7 +425,7 @@ class PrimitivePlanner:
         herr : (P,) heading error to that lane [rad]
         on_road : bool (P,) centre within some lane
         """
-        ctx_lanes = self._ctx.lanes
+        ctx = self._ctx
         p = xy.shape[0]
         best = np.full(p, np.inf)
         lane_id = np.full(p, -1, dtype=np.intp)
@@ -407,19 +433,26 @@ class PrimitivePlanner:
         h_best = np.zeros(p)
         on_road = np.zeros(p, dtype=bool)
         margin = self.config.offroad_margin
-        for j, (_, lane) in enumerate(ctx_lanes):
-            s, r = lane_local(lane, xy)  # type: ignore[arg-type]
+        box = ctx.lane_boxes  # (L, 4): xmin, ymin, xmax, ymax, inflated
+        inside_box = ((xy[None, :, 0] >= box[:, 0:1]) & (xy[None, :, 0] <= box[:, 2:3])
+                      & (xy[None, :, 1] >= box[:, 1:2]) & (xy[None, :, 1] <= box[:, 3:4]))  # (L, P)
+        for j, (_, lane) in enumerate(ctx.lanes):
+            sel = np.flatnonzero(inside_box[j])
+            if sel.size == 0:
+                continue
+            s, r = lane_local(lane, xy[sel])
             length = float(lane.length)  # type: ignore[attr-defined]
             width = float(lane.width_at(0.0))  # type: ignore[attr-defined]
             inside = (s >= -lane.VEHICLE_LENGTH) & (s < length + lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
-            on_road |= inside & (np.abs(r) <= width / 2 + margin)
-            herr = wrap_to_pi(theta - lane_heading(lane, np.clip(s, 0.0, length)))  # type: ignore[arg-type]
+            on_road[sel] |= inside & (np.abs(r) <= width / 2 + margin)
+            herr = wrap_to_pi(theta[sel] - lane_heading(lane, np.clip(s, 0.0, length)))
             score = np.where(inside, np.abs(r) + 5.0 * np.abs(herr), np.inf)
-            better = score < best
-            best = np.where(better, score, best)
-            lane_id = np.where(better, j, lane_id)
-            r_best = np.where(better, r, r_best)
-            h_best = np.where(better, herr, h_best)
+            better = score < best[sel]
+            upd = sel[better]
+            best[upd] = score[better]
+            lane_id[upd] = j
+            r_best[upd] = r[better]
+            h_best[upd] = herr[better]
         return lane_id, r_best, h_best, on_road
 
     def _expand(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int,
@@ -564,11 +597,11 @@ class PrimitivePlanner:
         rows: list[FloatArray] = []
         for pi in parents:
             v = max(float(nodes["v"][pi]), 0.0)
-            logp = np.asarray(self.library.log_prior_speed(all_m, v), dtype=float)  # type: ignore[attr-defined]
+            logp = np.asarray(self.library.log_prior_speed(all_m, v), dtype=np.float64)  # type: ignore[attr-defined]
             # applicability: the prior at this speed, and whether the primitive's heading range can follow
             # the road over its typical duration (a left-turn primitive in a left curve)
-            need = np.array([float(wrap_to_pi(ctx.path.heading_at(float(nodes["s"][pi]) + v * float(g[len(g) // 2]))
-                                              - float(nodes["th"][pi]))) for g in self._dur_grid])
+            s_mid = float(nodes["s"][pi]) + v * np.array([float(g[len(g) // 2]) for g in self._dur_grid])
+            need = wrap_to_pi(ctx.path.heading_at(s_mid) - float(nodes["th"][pi]))
             outside = np.maximum(self._hmin - need, 0.0) + np.maximum(need - self._hmax, 0.0)
             order = np.argsort(-(logp - 50.0 * outside), kind="stable")[:n_prim]
             remaining = cfg.horizon_s - float(nodes["k"][pi]) * cfg.dt

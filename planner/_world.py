@@ -60,7 +60,7 @@ class OtherVehicle:
 
 
 def _destination(env: Any) -> str | None:
-    """The scenario's destination node for the ego, or None (highway-like scenarios)."""
+    """Return the scenario's destination node for the ego, or None (highway-like scenarios)."""
     name = type(env).__name__
     if "Intersection" in name:
         dest = env.config.get("destination")
@@ -158,7 +158,7 @@ class WorldState:
             others.append(_other(o, static=True))
         state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed], dtype=np.float64)
         return cls(time=float(time), ego=state, ego_length=float(ego.LENGTH), ego_width=float(ego.WIDTH),
-                   ego_lane_index=lane_index, route=route, others=others, road=road,  # type: ignore[arg-type]
+                   ego_lane_index=lane_index, route=route, others=others, road=road,
                    dt_sim=float(dt_sim), ego_vehicle=ego)
 
     @classmethod
@@ -209,8 +209,8 @@ def _other(v: RoadObject, *, static: bool) -> OtherVehicle:
     return OtherVehicle(
         state=np.array([v.position[0], v.position[1], v.heading, speed], dtype=np.float64),
         length=float(v.LENGTH), width=float(v.WIDTH),
-        lane_index=tuple(lane_index) if lane_index is not None else None,  # type: ignore[arg-type]
-        target_lane_index=tuple(target) if target is not None else None,  # type: ignore[arg-type]
-        route=[tuple(r) for r in route] if route else None,  # type: ignore[misc]
+        lane_index=tuple(lane_index) if lane_index is not None else None,
+        target_lane_index=tuple(target) if target is not None else None,
+        route=[tuple(r) for r in route] if route else None,
         static=static,
     )

@@ -162,13 +162,12 @@ class TrajectoryDriver:
         self._frame = 0
         self._reset_done = False
         self.ego: TrajectoryVehicle  # set in reset()
-        self.last_obs: Any = None
 
     # -- properties -----------------------------------------------------------------------------
     @property
     def unwrapped(self) -> AbstractEnv:
         """The highway-env environment without gymnasium wrappers."""
-        return self.env.unwrapped  # type: ignore[return-value]
+        return self.env.unwrapped
 
     @property
     def config(self) -> dict[str, Any]:
@@ -217,19 +216,21 @@ class TrajectoryDriver:
         return float(value) if value is not None else math.inf
 
     def others(self) -> list[Vehicle]:
-        """The other vehicles on the road (everything in ``road.vehicles`` but the ego)."""
+        """Return the other vehicles on the road (everything in ``road.vehicles`` but the ego)."""
         return [v for v in self.road.vehicles if v is not self.ego]
 
     # -- episode --------------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> None:
+    def reset(self, seed: int | None = None, *, options: dict[str, Any] | None = None) -> None:
         """Reset the environment and install the trajectory-following ego.
 
         Parameters
         ----------
         seed : int or None
             Seed of highway-env's generator (traffic placement and behaviour).
+        options : dict, optional
+            Passed to highway-env's ``reset`` (``{"config": {...}}`` reconfigures the env).
         """
-        self.last_obs, _ = self.env.reset(seed=seed)
+        self.env.reset(seed=seed, options=options)
         env = self.unwrapped
         old = env.vehicle
         ego = TrajectoryVehicle.from_vehicle(
@@ -249,7 +250,6 @@ class TrajectoryDriver:
         self.ego = ego
         self._frame = 0
         self._reset_done = True
-        self.last_obs = env.observation_type.observe()
 
     def _require_reset(self) -> None:
         if not self._reset_done:
@@ -261,14 +261,14 @@ class TrajectoryDriver:
         return self.ego.state()
 
     def observe(self) -> Any:
-        """The environment's observation of the current state (its configured observation type)."""
+        """Return the environment's observation of the current state (its configured observation type)."""
         self._require_reset()
         return self.unwrapped.observation_type.observe()
 
     def reward(self) -> float:
         """highway-env's per-decision reward of the current state (0 if the env defines none)."""
         try:
-            return float(self.unwrapped._reward(None))  # type: ignore[arg-type]
+            return float(self.unwrapped._reward(None))
         except NotImplementedError:
             return 0.0
 
@@ -493,7 +493,7 @@ def lane_following_trajectory(
     dt: float = 0.1,
     lateral: float | None = None,
 ) -> NDArray[np.float64]:
-    """A constant-speed trajectory along the ego's current lane (and the lanes that follow it).
+    """Build a constant-speed trajectory along the ego's current lane (and the lanes that follow it).
 
     The speed is constant along the lanes' longitudinal coordinate; on lanes whose coordinate is
     not the arc length (highway-env's sine lanes) the speed column holds the resulting path speed.

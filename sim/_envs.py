@@ -46,7 +46,7 @@ from mplib.errors import ParameterError
 from sim._driver import TrajectoryDriver
 from sim._vehicle import BeyondEnd, Mode
 
-__all__ = ["PrimitiveEnv", "ENV_IDS", "resolve_library"]
+__all__ = ["PrimitiveEnv", "ENV_IDS", "TrajectoryInfo", "resolve_library"]
 
 #: gymnasium id (namespace ``mplib``) -> underlying highway-env id.
 ENV_IDS: dict[str, str] = {
@@ -58,11 +58,53 @@ ENV_IDS: dict[str, str] = {
 }
 
 
+class TrajectoryInfo:
+    """A variable-length trajectory in a step's ``info``, behaving like its array.
+
+    Vector envs stack every ``np.ndarray`` in ``info`` assuming one shape for all sub-envs; a
+    trajectory's length varies from step to step, so it travels in this wrapper (stacked as an
+    object). ``np.asarray(info["executed"])`` gives the array; indexing, ``shape`` and ``len`` work
+    directly.
+
+    Parameters
+    ----------
+    array : ndarray of shape (n, 5)
+        Rows ``[t, x, y, theta, v]`` ([s], [m], [m], [rad], [m/s]).
+    """
+
+    __slots__ = ("array",)
+    __hash__ = None  # type: ignore[assignment]
+
+    def __init__(self, array: NDArray[np.float64]) -> None:
+        self.array = array
+
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> NDArray[Any]:
+        return self.array if dtype is None else self.array.astype(dtype)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the trajectory array."""
+        return tuple(self.array.shape)
+
+    def __len__(self) -> int:
+        return int(self.array.shape[0])
+
+    def __getitem__(self, key: Any) -> Any:
+        return self.array[key]
+
+    def __eq__(self, other: object) -> bool:
+        other_array = other.array if isinstance(other, TrajectoryInfo) else other
+        return isinstance(other_array, np.ndarray) and bool(np.array_equal(self.array, other_array))
+
+    def __repr__(self) -> str:
+        return f"TrajectoryInfo(shape={self.shape})"
+
+
 @functools.lru_cache(maxsize=4)
 def _toy_library(seed: int) -> Any:
     from mplib._library import toy_library
 
-    return toy_library(seed=seed)
+    return toy_library() if seed == 0 else toy_library(seed=seed)  # share toy_library()'s own cache
 
 
 def resolve_library(library: Any) -> Any:
@@ -176,9 +218,12 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        """Reset the traffic scene (seeded by ``seed``) and return the first observation and info."""
+        """Reset the traffic scene (seeded by ``seed``) and return the first observation and info.
+
+        ``options`` is passed to highway-env's reset (e.g. ``{"config": {...}}``).
+        """
         super().reset(seed=seed)
-        self.driver.reset(seed=seed)
+        self.driver.reset(seed=seed, options=options)
         self._plan = None
         ego = self.driver.ego
         info = {"speed": float(ego.speed), "crashed": bool(ego.crashed), "time": self.driver.time}
@@ -285,9 +330,10 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         Returns
         -------
         observation, reward, terminated, truncated, info
-            ``info`` holds ``executed`` (k+1, 5) ``[t, x, y, theta, v]``, ``plan`` (n, 5) (absolute
-            ``t``), ``speed`` [m/s], ``crashed``, ``offroad``, ``time`` [s], ``primitive``, ``goal``,
-            ``duration``, ``tracking_error`` [m], ``clipped`` (bool) and, when clipped, ``requested``.
+            ``info`` holds ``executed`` (k+1, 5) ``[t, x, y, theta, v]`` and ``plan`` (n, 5) (absolute
+            ``t``) as :class:`TrajectoryInfo` (``np.asarray`` gives the array), ``speed`` [m/s],
+            ``crashed``, ``offroad``, ``time`` [s], ``primitive``, ``goal``, ``duration``,
+            ``tracking_error`` [m], ``clipped`` (bool) and, when clipped, ``requested``.
         """
         m, goal, duration, clipped = self.validate_action(action)
         driver = self.driver
@@ -302,8 +348,8 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         truncated = bool(not terminated and driver.time >= driver.duration - 1e-9)
         ego = driver.ego
         info: dict[str, Any] = {
-            "executed": result.executed,
-            "plan": plan_abs,
+            "executed": TrajectoryInfo(result.executed),
+            "plan": TrajectoryInfo(plan_abs),
             "speed": float(ego.speed),
             "crashed": bool(result.crashed),
             "offroad": bool(result.offroad),
@@ -318,7 +364,7 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
             info["requested"] = clipped
         return driver.observe(), float(result.reward), terminated, truncated, info
 
-    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+    def render(self) -> NDArray[np.uint8] | None:
         """Return the current scene (with the last plan drawn) when ``render_mode="rgb_array"``."""
         if self.render_mode != "rgb_array":
             return None

@@ -191,12 +191,12 @@ def record_episodes(
     cfg = dict(config or {})
     env = make_highway_env(env_id, config=cfg or None)
     try:
-        default_hz = int(env.unwrapped.config["simulation_frequency"])
+        default_hz = int(_config(env)["simulation_frequency"])
         if "simulation_frequency" not in cfg and _frames_per_sample(default_hz, sample_rate_hz) is None:
             env.close()
             cfg["simulation_frequency"] = _choose_frequency(default_hz, sample_rate_hz)
             env = make_highway_env(env_id, config=cfg)
-        sim_hz = int(env.unwrapped.config["simulation_frequency"])
+        sim_hz = int(_config(env)["simulation_frequency"])
         frames_per_sample = _frames_per_sample(sim_hz, sample_rate_hz)
         if frames_per_sample is None:
             raise ParameterError(
@@ -218,6 +218,10 @@ def record_episodes(
         return result
     finally:
         env.close()
+
+
+def _config(env: Any) -> dict[str, Any]:
+    return dict(env.unwrapped.config)
 
 
 def _record_one(env: Any, env_id: str, seed: int, k: int, duration_s: float | None, frames_per_sample: int,

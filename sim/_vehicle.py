@@ -37,6 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 from highway_env.road.road import Road
+from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 from numpy.typing import ArrayLike, NDArray
@@ -68,8 +69,9 @@ class TrackingController:
 
     - desired heading ``θ_d = θ_r − atan(k_lateral · e_l / max(v, v_min))`` (Stanley),
     - heading rate ``ω = ω_r + k_heading · wrap(θ_d − β_r − θ)``, where ``β_r`` is the slip angle
-      of the bicycle model at the plan's heading rate (the model moves along ``θ + β``), converted to the bicycle model's
-      steering ``δ = atan(2 tan β)`` with ``sin β = ω L / (2 v)`` and clipped to ``max_steering``,
+      of the bicycle model at the plan's heading rate (the model moves along ``θ + β``), converted
+      to the bicycle model's steering ``δ = atan(2 tan β)`` with ``sin β = ω L / (2 v)`` and
+      clipped to ``max_steering``,
     - acceleration ``a = a_r + k_speed · (v_r − v) − k_along · e_s``, clipped to
       ``[-max_brake, max_accel]``,
 
@@ -155,7 +157,7 @@ def validate_trajectory(trajectory: ArrayLike, name: str = "trajectory") -> NDAr
 def interpolate_trajectory(
     trajectory: NDArray[np.float64], t: float, beyond_end: BeyondEnd = "extrapolate"
 ) -> tuple[float, float, float, float]:
-    """Reference state of a trajectory at one time.
+    """Interpolate the reference state of a trajectory at one time.
 
     Parameters
     ----------
@@ -230,6 +232,10 @@ class TrajectoryVehicle(Vehicle):
         Position tracking error [m] after each frame since the last :meth:`set_trajectory`.
     """
 
+    #: Speed grid [m/s] that highway-env's MDP-style code expects on an ego (TimeToCollision
+    #: observation, roundabout reward); the plan, not this grid, decides the speed.
+    target_speeds: NDArray[np.float64] = MDPVehicle.DEFAULT_TARGET_SPEEDS
+
     def __init__(
         self,
         road: Road,
@@ -252,12 +258,16 @@ class TrajectoryVehicle(Vehicle):
                 f"Got {beyond_end!r} instead."
             )
         super().__init__(road, position, float(heading), float(speed))
+        self.crashed: bool = False
+        self.impact: NDArray[np.float64] | None = None
         self.mode: Mode = mode
         self.controller = controller if controller is not None else TrackingController()
         self.beyond_end: BeyondEnd = beyond_end
         self.clock = float(clock)
         self.color = VehicleGraphics.EGO_COLOR
         self.errors: list[float] = []
+        # Route (list of lane indices) like highway-env's controlled vehicles; informational only.
+        self.route: list[tuple[str, str, int | None]] | None = None
         self._trajectory: NDArray[np.float64] = self._hold_plan()
 
     @classmethod
@@ -284,6 +294,17 @@ class TrajectoryVehicle(Vehicle):
         if route is not None:
             v.route = list(route)
         return v
+
+    @property
+    def speed_index(self) -> int:
+        """Index of the current speed's nearest value in :attr:`target_speeds` (highway-env compatibility)."""
+        speeds = self.target_speeds
+        x = (float(self.speed) - speeds[0]) / (speeds[-1] - speeds[0])
+        return int(np.clip(np.round(x * (speeds.size - 1)), 0, speeds.size - 1))
+
+    def index_to_speed(self, index: int) -> float:
+        """Speed [m/s] of an index of :attr:`target_speeds` (highway-env compatibility)."""
+        return float(self.target_speeds[index])
 
     # -- plan -----------------------------------------------------------------------------------
     def _hold_plan(self) -> NDArray[np.float64]:
@@ -312,7 +333,7 @@ class TrajectoryVehicle(Vehicle):
         self.errors = []
 
     def reference(self, t: float | None = None) -> tuple[float, float, float, float]:
-        """Reference state ``(x, y, theta, v)`` ([m], [m], [rad], [m/s]) at time ``t`` (default: now)."""
+        """Return the reference ``(x, y, theta, v)`` ([m], [m], [rad], [m/s]) at time ``t`` (default: now)."""
         return interpolate_trajectory(self._trajectory, self.clock if t is None else t, self.beyond_end)
 
     @property
@@ -384,5 +405,5 @@ class TrajectoryVehicle(Vehicle):
         return {"steering": steering, "acceleration": acc}
 
     def state(self) -> NDArray[np.float64]:
-        """Current state ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]), shape (4,)."""
+        """Return the current state ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]), shape (4,)."""
         return np.array([self.position[0], self.position[1], self.heading, self.speed], dtype=np.float64)

@@ -63,7 +63,7 @@ def rollout(env: gym.Env[Any, Any], seed: int, actions: list[dict[str, Any]]) ->
     out = [obs]
     for a in actions:
         obs, reward, terminated, truncated, info = env.step(a)
-        out += [obs, reward, terminated, truncated, info["executed"]]
+        out += [obs, reward, terminated, truncated, np.asarray(info["executed"])]
         if terminated or truncated:
             break
     return out
@@ -201,19 +201,21 @@ def test_async_vector_env_rollout(library: MotionPrimitiveLibrary) -> None:
     envs = gym.vector.AsyncVectorEnv([_make_env(library), _make_env(library)])
     try:
         obs, _ = envs.reset(seed=[5, 6])
+        first_obs = obs.copy()
         assert obs.shape == (2, *envs.single_observation_space.shape)
         assert not np.array_equal(obs[0], obs[1])
         envs.action_space.seed(0)
         for _ in range(3):
             obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
             assert obs.shape[0] == 2 and reward.shape == (2,) and np.all(np.isfinite(reward))
-            assert "speed" in info
+            assert "speed" in info and info["executed"].shape == (2,)
+            for i in np.flatnonzero(info["_executed"]):  # not set on an autoreset step
+                assert np.asarray(info["executed"][i]).shape[1] == 5
     finally:
         envs.close()
-    # the same seeds in a single env give the first sub-env's first observation
+    # the sub-envs are seeded like single envs
     single = PrimitiveEnv("highway-fast-v0", library, config={"duration": 6})
-    np.testing.assert_array_equal(single.reset(seed=5)[0], gym.vector.AsyncVectorEnv(
-        [_make_env(library)]).reset(seed=[5])[0][0])
+    np.testing.assert_array_equal(single.reset(seed=6)[0], first_obs[1])
 
 
 def test_render_returns_scene_with_plan(library: MotionPrimitiveLibrary) -> None:
@@ -235,3 +237,19 @@ def test_library_argument_forms(library: MotionPrimitiveLibrary, tmp_path: Any) 
     assert len(PrimitiveEnv("highway-fast-v0", None).library) == len(toy_library())
     with pytest.raises(ParameterError):
         PrimitiveEnv("highway-fast-v0", 42)
+
+
+@pytest.mark.parametrize("observation", [
+    {"type": "OccupancyGrid", "features": ["presence", "vx", "vy"], "grid_size": [[-20, 20], [-20, 20]],
+     "grid_step": [5, 5]},
+    {"type": "TimeToCollision", "horizon": 5},
+])
+def test_observation_type_is_configurable(observation: dict[str, Any], library: MotionPrimitiveLibrary) -> None:
+    env = PrimitiveEnv("highway-fast-v0", library, config={"observation": observation, "duration": 3})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    obs, *_ = env.step(straight_action(library))
+    assert env.observation_space.contains(obs)

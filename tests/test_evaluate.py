@@ -1,0 +1,122 @@
+"""Closed-loop tests: seeded short episodes per scenario, determinism, metrics and the CLI."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from mplib.errors import ParameterError
+from planner import evaluate, human_likeness
+from planner._evaluate import comfort_samples, human_samples
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+
+@pytest.fixture(scope="module")
+def library():
+    from mplib._library import toy_library
+
+    return toy_library()
+
+
+def _check_common(result, episodes):
+    assert result["episodes"] == episodes
+    assert len(result["per_episode"]) == episodes
+    assert result["decisions"] > 0 and result["plan_ms_p50"] is not None
+    for key in ("collision_rate", "offroad_rate", "success_rate"):
+        assert 0.0 <= result[key] <= 1.0
+    json.dumps(result)  # JSON-able
+
+
+@pytest.fixture(scope="module")
+def highway_fast(library):
+    return evaluate("highway-fast-v0", "primitives", library, episodes=2, seed=0, progress=False)
+
+
+def test_highway_fast_primitives_safe_and_fast(highway_fast):
+    r = highway_fast
+    _check_common(r, 2)
+    assert r["collision_rate"] == 0.0 and r["offroad_rate"] == 0.0 and r["success_rate"] == 1.0
+    assert r["mean_speed_mps"] > 23.0  # IDM/MOBIL: about 21 m/s
+    assert r["human_likeness"] is not None and r["human_likeness"] >= 0.0
+
+
+def test_evaluation_is_deterministic(library, highway_fast):
+    again = evaluate("highway-fast-v0", "primitives", library, episodes=2, seed=0, progress=False)
+    for a, b in zip(highway_fast["per_episode"], again["per_episode"], strict=True):
+        assert a == b
+    for key in ("mean_speed_mps", "jerk_p95", "lat_acc_p95", "human_likeness", "min_ttc_s_p5"):
+        assert again[key] == highway_fast[key]
+
+
+@pytest.mark.parametrize("env_id", ["merge-v0", "roundabout-v0"])
+def test_other_scenarios_primitives_no_collision(library, env_id):
+    r = evaluate(env_id, "primitives", library, episodes=2, seed=0, progress=False)
+    _check_common(r, 2)
+    assert r["collision_rate"] == 0.0
+    assert r["success_rate"] == 1.0
+
+
+def test_intersection_primitives_returns_plans(library):
+    r = evaluate("intersection-v0", "primitives", library, episodes=1, seed=1, progress=False)
+    _check_common(r, 1)
+    assert r["arrived_rate"] is not None
+
+
+def test_highway_v0_short_no_collision(library):
+    r = evaluate("highway-v0", "primitives", library, episodes=1, seed=0, progress=False, max_episode_s=8.0)
+    _check_common(r, 1)
+    assert r["collision_rate"] == 0.0
+    assert r["mean_speed_mps"] > 20.0
+
+
+def test_baselines(library):
+    idm = evaluate("highway-fast-v0", "idm", None, episodes=1, seed=0, progress=False)
+    assert idm["collision_rate"] == 0.0 and 15.0 < idm["mean_speed_mps"] < 26.0
+    assert idm["replan_period_s"] == pytest.approx(0.2)  # every frame
+    idle = evaluate("highway-fast-v0", "idle", None, episodes=1, seed=0, progress=False)
+    assert idle["lane_changes"] == 0
+    assert idle["per_episode"][0]["mean_speed_mps"] == pytest.approx(25.0, abs=0.01)
+
+
+def test_bad_arguments_raise_parameter_error(library):
+    with pytest.raises(ParameterError, match="env_id"):
+        evaluate("nope-v0", "idm", None, episodes=1)
+    with pytest.raises(ParameterError, match="policy"):
+        evaluate("merge-v0", "greedy", None, episodes=1)
+    with pytest.raises(ParameterError, match="episodes"):
+        evaluate("merge-v0", "idm", None, episodes=0)
+    with pytest.raises(ParameterError, match="library"):
+        evaluate("merge-v0", "primitives", None, episodes=1)
+
+
+def test_comfort_samples_and_human_likeness():
+    t = np.arange(0, 10, 0.05)
+    v = 10.0 + 0.5 * t  # constant acceleration 0.5 m/s², no jerk
+    theta = 0.1 * t  # ω = 0.1 rad/s -> lateral acceleration 0.1 v
+    s = comfort_samples(t, theta, v)
+    np.testing.assert_allclose(s["acc"], 0.5, atol=1e-9)
+    np.testing.assert_allclose(s["jerk"], 0.0, atol=1e-9)
+    grid = np.arange(t[0], t[-1] + 1e-9, 0.1)
+    np.testing.assert_allclose(s["lat_acc"], 0.1 * np.interp(grid, t, v), atol=1e-9)
+    human = human_samples()
+    assert human_likeness(human) == pytest.approx(0.0, abs=1e-12)
+    assert human_likeness({k: np.zeros(10) for k in human}) > 0.0
+
+
+def test_cli_evaluate_json(capsys):
+    from mplib.cli import main
+
+    assert main(["evaluate", "--env", "highway-fast-v0", "--policy", "idm", "--episodes", "1", "--json",
+                 "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["env"] == "highway-fast-v0" and out["policy"] == "idm"
+    assert main(["evaluate", "--env", "merge-v0", "--policy", "idm", "--episodes", "0"]) == 2
+    assert main(["evaluate", "--env", "merge-v0", "--policy", "primitives", "--library", "/no/such.json",
+                 "-n", "1"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--env", "nope", "--policy", "idm"])
+    assert exc.value.code == 2

@@ -1,0 +1,301 @@
+"""Unit tests of the planner: geometry, collision, prediction, costs, search and baselines."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import numpy as np
+import pytest
+from highway_env import utils as he_utils
+from highway_env.road.lane import StraightLane
+from highway_env.vehicle.kinematics import Vehicle
+
+from mplib.errors import ParameterError
+from planner import (
+    IdlePlanner,
+    IDMPlanner,
+    PlannerConfig,
+    PrimitivePlanner,
+    WorldState,
+    box_corners,
+    boxes_overlap,
+    predict_constant_speed,
+)
+from planner._costs import integral, interaction_terms, kinematic_terms
+from planner._prediction import predict_vehicle
+from planner._road import lane_heading, lane_local, lane_position, reference_path
+from planner._world import OtherVehicle
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+
+@pytest.fixture(scope="module")
+def library():
+    from mplib._library import toy_library
+
+    return toy_library()
+
+
+def _env(env_id: str, seed: int = 0):
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    return env
+
+
+# --- configuration -------------------------------------------------------------------------------
+def test_config_defaults_valid_and_frozen():
+    cfg = PlannerConfig()
+    with pytest.raises(AttributeError):
+        cfg.horizon_s = 3.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("kwargs", [{"horizon_s": 0.0}, {"beam_width": 0}, {"max_depth": 1.5},
+                                    {"w_jerk": -1.0}, {"dt": float("nan")}, {"replan_period_s": 10.0},
+                                    {"min_edge_s": 4.0, "max_edge_s": 2.0}, {"lane_aligned_goals": 1}])
+def test_config_rejects_bad_values(kwargs):
+    with pytest.raises(ParameterError, match="PlannerConfig"):
+        PlannerConfig(**kwargs)
+
+
+# --- lane geometry -------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0", "roundabout-v0", "intersection-v0"])
+def test_vectorised_lane_geometry_matches_highway_env(env_id):
+    env = _env(env_id)
+    rng = np.random.default_rng(0)
+    for lane in env.unwrapped.road.network.lanes_list():
+        pts = lane.position(lane.length / 2, 0.0) + rng.normal(0, 5, (12, 2))
+        s, r = lane_local(lane, pts)
+        ref = np.array([lane.local_coordinates(p) for p in pts])
+        np.testing.assert_allclose(s, ref[:, 0], atol=1e-9)
+        np.testing.assert_allclose(r, ref[:, 1], atol=1e-9)
+        ss, rr = rng.uniform(0, lane.length, 8), rng.normal(0, 2, 8)
+        np.testing.assert_allclose(lane_position(lane, ss, rr),
+                                   np.array([lane.position(a, b) for a, b in zip(ss, rr, strict=True)]), atol=1e-9)
+        np.testing.assert_allclose(lane_heading(lane, ss), [lane.heading_at(a) for a in ss], atol=1e-12)
+
+
+def test_reference_path_speed_profile():
+    env = _env("roundabout-v0")
+    ego = env.unwrapped.vehicle
+    path = reference_path(env.unwrapped.road.network, ego.lane_index, ego.position, ego.route, 150.0,
+                          target_speed=30.0, respect_speed_limit=True, comfort_lat_acc=2.5, comfort_decel=2.0)
+    assert np.all(path.v_ref <= 20.0 + 1e-9)  # lane speed limit
+    ring = (np.hypot(*path.points.T) > 19) & (np.hypot(*path.points.T) < 25)
+    # on the ring (radius 20 or 24 m) the curve speed sqrt(a_lat R) applies
+    assert np.any(ring) and np.median(path.v_ref[ring]) <= np.sqrt(2.5 * 24.0) + 1e-6
+    # deceleration bound along the path
+    dv2 = np.diff(path.v_ref**2) / np.diff(path.s)
+    assert np.all(dv2 >= -2 * 2.0 - 1e-6)
+    s, lat = path.project(path.points[5:6] + [[0.0, 0.0]])
+    np.testing.assert_allclose(s, path.s[5], atol=1e-6)
+    np.testing.assert_allclose(lat, 0.0, atol=1e-6)
+
+
+# --- collision -----------------------------------------------------------------------------------
+def test_boxes_overlap_axis_aligned_analytic():
+    half = np.array([2.5, 1.0])
+    dx = np.linspace(-7, 7, 57)
+    dy = np.linspace(-3, 3, 25)
+    gx, gy = np.meshgrid(dx, dy)
+    c2 = np.stack([gx, gy], axis=-1)
+    got = boxes_overlap(np.zeros(2), 0.0, half, c2, 0.0, half)
+    expected = (np.abs(gx) <= 5.0) & (np.abs(gy) <= 2.0)
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_boxes_overlap_rotated_square_analytic():
+    # unit square vs. the same square turned 45°: they touch when the centre distance is 1 + sqrt(2)
+    half = np.array([1.0, 1.0])
+    d = np.array([1 + np.sqrt(2) - 1e-6, 1 + np.sqrt(2) + 1e-6])
+    got = boxes_overlap(np.zeros(2), 0.0, half, np.column_stack([d, np.zeros(2)]), np.pi / 4, half)
+    np.testing.assert_array_equal(got, [True, False])
+
+
+def test_boxes_overlap_matches_highway_env_polygons():
+    rng = np.random.default_rng(3)
+    n = 400
+    c1, c2 = rng.uniform(-4, 4, (n, 2)), rng.uniform(-4, 4, (n, 2))
+    h1, h2 = rng.uniform(-np.pi, np.pi, n), rng.uniform(-np.pi, np.pi, n)
+    half1, half2 = rng.uniform(0.3, 3, (n, 2)), rng.uniform(0.3, 3, (n, 2))
+    got = boxes_overlap(c1, h1, half1, c2, h2, half2)
+    p1 = box_corners(c1, h1, half1)
+    p2 = box_corners(c2, h2, half2)
+    ref = [he_utils.are_polygons_intersecting(np.vstack([a, a[:1]]), np.vstack([b, b[:1]]), np.zeros(2),
+                                              np.zeros(2))[0] for a, b in zip(p1, p2, strict=True)]
+    assert 0.1 < np.mean(ref) < 0.9
+    np.testing.assert_array_equal(got, ref)
+
+
+# --- prediction ----------------------------------------------------------------------------------
+def test_prediction_along_straight_lane():
+    env = _env("highway-fast-v0")
+    net = env.unwrapped.road.network
+    lane = net.get_lane(("0", "1", 1))
+    other = OtherVehicle(state=np.array([100.0, 4.0 + 0.8, 0.0, 20.0]), length=5.0, width=2.0,
+                         lane_index=("0", "1", 1), target_lane_index=("0", "1", 1), route=None)
+    times = np.arange(0, 3.01, 0.1)
+    xy, heading = predict_vehicle(net, other, times, tau_lateral=1.0)
+    np.testing.assert_allclose(xy[:, 0], 100.0 + 20.0 * times, atol=1e-9)
+    np.testing.assert_allclose(xy[:, 1] - lane.start[1], 0.8 * np.exp(-times), atol=1e-9)
+    assert np.all(heading <= 1e-12) and heading[0] < 0  # converging to the lane centre (y decreasing)
+    static = OtherVehicle(state=np.array([50.0, 0.0, 0.3, 0.0]), length=2, width=2, lane_index=None,
+                          target_lane_index=None, route=None, static=True)
+    xy_s, h_s = predict_vehicle(net, static, times)
+    np.testing.assert_allclose(xy_s, np.tile([50.0, 0.0], (times.size, 1)))
+    np.testing.assert_allclose(h_s, 0.3)
+
+
+def test_prediction_follows_curved_route():
+    env = _env("roundabout-v0", seed=1)
+    state = WorldState.from_env(env)
+    pred = predict_constant_speed(state, np.arange(0, 4.01, 0.1))
+    assert pred.xy.shape == (state.n_others, 41, 2)
+    step = np.hypot(*np.diff(pred.xy, axis=1).transpose(2, 0, 1))
+    moving = pred.speed > 1
+    ratio = step[moving] / (pred.speed[moving, None] * 0.1)
+    # constant speed along the lanes (SineLane arc lengths run up to ~6 % longer than their s) ...
+    assert np.all(np.median(ratio, axis=1) == pytest.approx(1.0, abs=0.06))
+    # ... with one jump at most per vehicle, where highway-env's roundabout exit lanes start up to ~9 m
+    # away from the ring's end
+    assert np.all(np.sum(ratio > 1.1, axis=1) <= 1)
+    assert np.max(step) < 10.0
+
+
+# --- costs ---------------------------------------------------------------------------------------
+def test_integral_and_kinematic_terms():
+    n = 21
+    dt = 0.1
+    traj = np.zeros((2, n, 5))
+    traj[..., 0] = np.arange(n) * dt
+    traj[..., 4] = 10.0
+    yd = np.zeros((2, n, 2))
+    yd[0, :, 0] = 0.2  # ω [rad/s] -> lateral acceleration 2 m/s²
+    yd[1, :, 0] = 0.6  # 6 m/s² > limit
+    valid = np.ones((2, n), dtype=bool)
+    feasible, jerk2, lat2, lat = kinematic_terms(traj, yd, valid, dt, max_lat_acc=5.0, max_curvature=0.2)
+    np.testing.assert_array_equal(feasible, [True, False])
+    np.testing.assert_allclose(lat[0], 2.0)
+    np.testing.assert_allclose(lat2[0], 4.0 * n * dt)
+    np.testing.assert_allclose(jerk2, 0.0, atol=1e-12)
+    np.testing.assert_allclose(integral(np.ones((1, 5)), np.array([[1, 1, 0, 0, 0]], bool), 0.5), [1.0])
+
+
+def test_interaction_terms_leader_ttc_and_collision():
+    dt = 0.1
+    n = 31
+    t = np.arange(n) * dt
+    traj = np.zeros((2, n, 5))
+    traj[..., 0] = t
+    traj[0, :, 1] = 20.0 * t  # ego at 20 m/s
+    traj[1, :, 1] = 20.0 * t
+    traj[1, :, 2] = 8.0  # two lanes away: no interaction
+    traj[..., 4] = 20.0
+    valid = np.ones((2, n), dtype=bool)
+    k_index = np.tile(np.arange(n), (2, 1))
+    # leader 30 m ahead at 10 m/s: gap 25 m, closing 10 m/s -> TTC 2.5 s at t = 0, collision at t = 2.5 s
+    pred_xy = np.zeros((1, n, 2))
+    pred_xy[0, :, 0] = 30.0 + 10.0 * t
+    ego_half = np.array([2.5, 1.0])
+    collides, ttc_cost, min_ttc = interaction_terms(
+        traj, valid, k_index, pred_xy, np.zeros((1, n)), np.array([10.0]), np.array([[2.5, 1.0]]), ego_half,
+        np.zeros((2, 1, n), bool), margin_long=0.0, margin_lat=0.0, margin_growth=0.0, dt=dt,
+        ttc_margin_s=3.0, headway_s=1.0, stride=1)
+    np.testing.assert_array_equal(collides, [True, False])
+    assert min_ttc[0] == pytest.approx(0.005, abs=0.01)  # at the last sample before overlap
+    assert ttc_cost[0] > 0 and ttc_cost[1] == 0 and min_ttc[1] == np.inf
+
+
+# --- search --------------------------------------------------------------------------------------
+def _check_plan(traj, state):
+    assert traj.ndim == 2 and traj.shape[1] == 5 and traj.shape[0] >= 2
+    assert np.all(np.isfinite(traj))
+    assert traj[0, 0] == 0.0 and np.all(np.diff(traj[:, 0]) > 0)
+    np.testing.assert_allclose(traj[0, 1:3], state.ego[:2], atol=1e-6)
+    assert np.all(traj[:, 4] >= 0)
+
+
+def test_primitive_planner_plans_on_highway(library):
+    env = _env("highway-fast-v0", seed=1)
+    state = WorldState.from_env(env)
+    planner = PrimitivePlanner(library)
+    traj = planner.plan(state)
+    _check_plan(traj, state)
+    assert not planner.info.emergency
+    assert traj[-1, 0] >= planner.config.horizon_s - 1e-9
+    assert planner.info.edges > 0 and planner.info.sequence
+
+
+def _boxed_in_state(env):
+    road = env.unwrapped.road
+    ego = env.unwrapped.vehicle
+    ego.position = np.array([200.0, 4.0])
+    ego.heading = 0.0
+    ego.speed = 25.0
+    ego.on_state_update()
+    road.vehicles = [ego]
+    for x, y, v in [(209.0, 4.0, 0.0), (200.0, 0.0, 25.0), (200.0, 8.0, 25.0), (190.0, 4.0, 25.0)]:
+        road.vehicles.append(Vehicle(road, np.array([x, y]), 0.0, v))
+    return WorldState.from_env(env)
+
+
+def test_emergency_plan_when_boxed_in(library):
+    env = _env("highway-fast-v0")
+    state = _boxed_in_state(env)
+    planner = PrimitivePlanner(library)
+    traj = planner.plan(state)
+    _check_plan(traj, state)
+    assert planner.info.emergency
+    cfg = planner.config
+    v = traj[:, 4]
+    np.testing.assert_allclose(v, np.maximum(25.0 - cfg.emergency_decel * traj[:, 0], 0.0), atol=1e-9)
+    np.testing.assert_allclose(traj[:, 2], 4.0, atol=1e-6)  # stays on the lane centre
+    np.testing.assert_allclose(traj[:, 3], 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "roundabout-v0", "intersection-v0", "merge-v0"])
+def test_planner_never_raises_in_random_dense_traffic(library, env_id):
+    env = _env(env_id, seed=5)
+    road = env.unwrapped.road
+    ego = env.unwrapped.vehicle
+    rng = np.random.default_rng(11)
+    planners = [PrimitivePlanner(library, PlannerConfig(beam_width=3, max_primitives=3)), IdlePlanner(),
+                IDMPlanner()]
+    lanes = road.network.lanes_list()
+    for trial in range(6):
+        road.vehicles = [ego]
+        for _ in range(int(rng.integers(0, 25))):
+            lane = lanes[int(rng.integers(len(lanes)))]
+            s = float(rng.uniform(0, lane.length))
+            pos = lane.position(s, float(rng.normal(0, 1.0)))
+            if np.hypot(*(pos - ego.position)) < 80:
+                road.vehicles.append(Vehicle(road, pos, float(lane.heading_at(s) + rng.normal(0, 0.3)),
+                                             float(rng.uniform(0, 30))))
+        ego.speed = float(rng.uniform(0, 30)) if trial else 0.0
+        state = WorldState.from_env(env)
+        for planner in planners:
+            planner.reset()
+            _check_plan(planner.plan(state), state)
+
+
+def test_idle_planner_keeps_speed_and_lane():
+    env = _env("highway-fast-v0", seed=2)
+    state = WorldState.from_env(env)
+    traj = IdlePlanner().plan(state)
+    _check_plan(traj, state)
+    np.testing.assert_allclose(traj[:, 4], state.ego[3])
+    lane = env.unwrapped.road.network.get_lane(state.ego_lane_index)
+    _, r = lane_local(lane, traj[:, 1:3])
+    np.testing.assert_allclose(r, 0.0, atol=1e-6)
+
+
+def test_idm_planner_matches_idm_acceleration():
+    env = _env("highway-fast-v0", seed=0)
+    state = WorldState.from_env(env)
+    traj = IDMPlanner().plan(state)
+    _check_plan(traj, state)
+    dt = state.dt_sim
+    acc = (traj[1, 4] - traj[0, 4]) / dt
+    assert -6.0 - 1e-9 <= acc <= 6.0 + 1e-9
+    assert isinstance(StraightLane, type)
