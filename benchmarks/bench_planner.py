@@ -1,7 +1,8 @@
 """Planning time per decision of PrimitivePlanner on highway-v0 traffic.
 
-Drives a few seeded highway-v0 episodes in closed loop and times every ``plan()`` call (snapshot
-included). Prints plan_ms_p50, plan_ms_p99 and the number of decisions (one JSON object with --json).
+Drives a few seeded highway-v0 episodes (library: ``mplib.bundled_library()`` unless ``--library``) in
+closed loop and times every ``plan()`` call (snapshot included). Prints plan_ms_p50, plan_ms_p99 and the
+number of decisions (one JSON object with --json).
 """
 
 from __future__ import annotations
@@ -22,15 +23,17 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of driving per episode")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--library", default=None, help="library JSON (default: mplib.bundled_library())")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
-    from mplib._library import toy_library
+    from mplib._library import MotionPrimitiveLibrary, bundled_library
     from planner import PlannerConfig, PrimitivePlanner, WorldState
     from sim import TrajectoryDriver
 
     cfg = PlannerConfig()
-    planner = PrimitivePlanner(toy_library(), cfg)
+    library = bundled_library() if args.library is None else MotionPrimitiveLibrary.load(args.library)
+    planner = PrimitivePlanner(library, cfg)
     driver = TrajectoryDriver(args.env)
     times: list[float] = []
     edges: list[int] = []
@@ -53,6 +56,7 @@ def main() -> int:
         "plan_ms_p99": float(np.percentile(times, 99)),
         "plan_ms_mean": float(np.mean(times)),
         "decisions": len(times),
+        "library": "bundled" if args.library is None else args.library,
         "edges_mean": float(np.mean(edges)),
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
                     "processor": platform.processor() or platform.machine(), "numpy": np.__version__},

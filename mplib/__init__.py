@@ -17,7 +17,7 @@ from mplib._dmp import (
     to_kinematic,
 )
 from mplib._emgmm import EMGMMSegmenter
-from mplib._library import MotionPrimitiveLibrary, Primitive, toy_library
+from mplib._library import MotionPrimitiveLibrary, Primitive, bundled_library, toy_library
 from mplib._logs import LoadReport, Track, bundled_log_paths, load_logs, make_track, observations, write_log
 from mplib._score import score_library
 from mplib._segment import ProbabilisticSegmenter, SegmenterConfig, TrackSegmentation, segment_with_library
@@ -44,6 +44,7 @@ __all__ = [
     "Track",
     "TrackSegmentation",
     "__version__",
+    "bundled_library",
     "bundled_log_paths",
     "deviations",
     "dmp_fit",

@@ -12,12 +12,11 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mplib._library import MotionPrimitiveLibrary
+from mplib._library import MotionPrimitiveLibrary, _json_default
 from mplib._logs import LoadReport, Track, load_logs
 from mplib.errors import ParameterError
 
@@ -68,16 +67,6 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
         sys.stdout.write(json.dumps(payload, default=_json_default) + "\n")
     else:
         sys.stdout.write(text.rstrip() + "\n")
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(type(obj).__name__)
 
 
 def split_tracks(tracks: Sequence[Track], test_fraction: float, seed: int | None

@@ -32,7 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 from mplib._dmp import DMPBatch, DMPConfig, dmp_rollout, forcing_scale
 from mplib.errors import LibraryFileError, ParameterError
 
-__all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "toy_library", "FORMAT_VERSION"]
+__all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "toy_library", "bundled_library",
+           "FORMAT_VERSION"]
 
 FORMAT_NAME = "mplib-library"
 FORMAT_VERSION = 1
@@ -409,3 +410,18 @@ def toy_library(seed: int = 0, n_primitives: int = 8) -> MotionPrimitiveLibrary:
     from mplib._segment import initial_library
 
     return initial_library(n_primitives=n_primitives, seed=seed)
+
+
+@functools.lru_cache(maxsize=2)
+def bundled_library(seed: int = 0, n_primitives: int = 16) -> MotionPrimitiveLibrary:
+    """Learn the default library from the bundled logs by probabilistic segmentation (a few seconds).
+
+    This is what ``mplib learn`` writes with its defaults; the planner and ``mplib evaluate`` use it when no
+    library file is given. Cached per process.
+    """
+    from mplib._logs import load_logs
+    from mplib._segment import ProbabilisticSegmenter, SegmenterConfig
+
+    tracks, report = load_logs()
+    seg = ProbabilisticSegmenter(SegmenterConfig(n_primitives=n_primitives), seed=seed)
+    return seg.fit(tracks, provenance={"data": report.files}).library_

@@ -444,21 +444,33 @@ def _m_step(cand: _Candidates, omega: FloatArray, cfg: SegmenterConfig, speed_re
                   speed_ref=speed_ref)
 
 
+def _segment_weights(cand: _Candidates, sel: NDArray[np.intp]) -> FloatArray:
+    """Each selected segment's own ridge least-squares [ν, w] of shape (len(sel), 2, K+1).
+
+    Segments of one length share their Gram matrix, so there is one factorisation per length; the ridge is
+    relative (1e-3 of the mean diagonal) and the forcing scale η only rescales the solution.
+    """
+    k1 = cand.gram.shape[1]
+    out = np.zeros((len(sel), 2, k1))
+    groups = cand.group[sel]
+    for g in np.unique(groups):
+        rows = np.flatnonzero(groups == g)
+        gram = cand.gram[g]
+        lhs = gram + (1e-3 * np.trace(gram) / k1 + 1e-12) * np.eye(k1)
+        rhs = cand.bvec[sel[rows]].reshape(-1, k1).T  # (K+1, rows*2)
+        sol = np.linalg.solve(lhs, rhs).T.reshape(len(rows), 2, k1)
+        out[rows] = sol / cand.eta[sel[rows]][:, :, None]
+    return out
+
+
 def _segment_shape_features(cand: _Candidates, sel: NDArray[np.intp], config: DMPConfig) -> FloatArray:
     """Per-segment least-squares shape (normalised rollout at s = 0.2..0.8), shape (len(sel), 8)."""
     s_probe = np.array([0.2, 0.4, 0.6, 0.8])
     p11, p12, _, _ = _phi_free(s_probe, config.alpha_y, config.beta_y)
     design = np.concatenate([p12[:, None], _tables(_table_key(config)).interp(s_probe)], axis=1)  # (4, K+1)
-    gram = cand.gram[cand.group[sel]]  # (n, K+1, K+1)
-    feats = np.zeros((len(sel), 2, 4))
-    k1 = gram.shape[1]
-    for d in range(2):
-        eta = cand.eta[sel, d]
-        h = gram * (eta**2)[:, None, None]
-        h = h + (1e-3 * np.trace(h, axis1=1, axis2=2) / k1 + 1e-12)[:, None, None] * np.eye(k1)
-        w = np.linalg.solve(h, (cand.bvec[sel, d] * eta[:, None])[..., None])[..., 0]
-        feats[:, d] = w @ design.T + (1.0 - p11)[None] * (cand.goal[sel, d] / eta)[:, None]
-    return feats.reshape(len(sel), 8)
+    w = _segment_weights(cand, sel)  # (n, 2, K+1)
+    feats = w @ design.T + (1.0 - p11)[None, None, :] * (cand.goal[sel] / cand.eta[sel])[:, :, None]
+    return np.asarray(feats.reshape(len(sel), 8))
 
 
 def _random_coarsening(cand: _Candidates, keep: float, rng: np.random.Generator) -> NDArray[np.intp]:
@@ -585,11 +597,7 @@ def _library_from_model(model: _Model, cand: _Candidates, omega: FloatArray, cho
     prims = []
     # per-segment LS weights give the spread of the shape within a primitive
     sel_all = np.flatnonzero(chosen)
-    seg_w = np.zeros((len(sel_all), 2, k + 1))
-    for d in range(2):
-        gram = cand.gram[cand.group[sel_all]] * (cand.eta[sel_all, d] ** 2)[:, None, None]
-        gram = gram + (1e-3 * np.trace(gram, axis1=1, axis2=2) / (k + 1) + 1e-12)[:, None, None] * np.eye(k + 1)
-        seg_w[:, d] = np.linalg.solve(gram, (cand.bvec[sel_all, d] * cand.eta[sel_all, d][:, None])[..., None])[..., 0]
+    seg_w = _segment_weights(cand, sel_all)
     for j in range(m):
         mine = sel_all[hard[sel_all] == j]
         if len(mine) >= 1:
@@ -695,6 +703,15 @@ class ProbabilisticSegmenter:
     def fit(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None = None,
             provenance: dict[str, Any] | None = None) -> ProbabilisticSegmenter:
         """Learn the library and segment ``tracks``; returns ``self``."""
+        from threadpoolctl import threadpool_limits
+
+        # the products here are thin (S x K by K x M): one BLAS thread is as fast on a quiet machine and
+        # several times faster on a busy one
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(tracks, candidate_cuts, provenance)
+
+    def _fit(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None,
+             provenance: dict[str, Any] | None) -> ProbabilisticSegmenter:
         cfg = self.config if self.config is not None else SegmenterConfig()
         if not isinstance(cfg, SegmenterConfig):
             raise ParameterError(f"The 'config' parameter of ProbabilisticSegmenter must be a SegmenterConfig. "

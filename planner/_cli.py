@@ -1,7 +1,8 @@
 """``mplib evaluate``: closed-loop evaluation of a policy in a highway-env scenario.
 
 Runs :func:`planner.evaluate` and prints its summary (one JSON object with ``--json``). Without
-``--library`` the primitives policy uses ``mplib._library.toy_library()``.
+``--library`` the primitives policy uses ``mplib.bundled_library()``: 16 primitives learned from the bundled
+NGSIM and comma logs by probabilistic segmentation (about 4 s, cached per process).
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ _SHOWN = ("collision_rate", "offroad_rate", "success_rate", "arrived_rate", "mea
 def _load_library(path: str | None, policy: str) -> Any:
     if policy != "primitives":
         return None
-    from mplib._library import MotionPrimitiveLibrary, toy_library
+    from mplib._library import MotionPrimitiveLibrary, bundled_library
 
-    return toy_library() if path is None else MotionPrimitiveLibrary.load(path)
+    return bundled_library() if path is None else MotionPrimitiveLibrary.load(path)
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
@@ -57,7 +58,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--policy", required=True, choices=POLICIES, metavar="POLICY",
                    help=f"one of {', '.join(POLICIES)}")
     p.add_argument("--library", default=None, metavar="LIB",
-                   help="saved primitive library (default: the toy library learned on the bundled logs)")
+                   help="saved primitive library (default: 16 primitives learned from the bundled logs, ~4 s)")
     p.add_argument("--episodes", "-n", type=int, default=10, metavar="N", help="number of episodes (default: 10)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="first seed; episode k uses S+k (default: 0)")
     p.add_argument("--video", default=None, metavar="PATH", help="write the first episode as .gif or .mp4")

@@ -153,10 +153,18 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         o_xy0 = pred_xy[:, k_index[:, probe]]  # (N, B, p, 2)
         gap = np.sqrt(np.sum((o_xy0 - e_xy[None]) ** 2, axis=-1))
         step = (np.max(np.diff(probe)) if probe.shape[0] > 1 else 1) * dt
-        v_max = float(np.max(traj[..., 4])) + float(np.max(pred_speed))
+        v_ego = float(np.max(traj[..., 4]))
+        v_max = v_ego + float(np.max(pred_speed))
+        # per road user: the TTC term needs gap < ttc_margin * closing speed, the headway term
+        # gap < headway * follower speed; closing speed along the ego's heading is bounded per sample
+        o_h0 = pred_heading[:, k_index[:, probe]]  # (N, B, p)
+        along = pred_speed[:, None, None] * np.cos(o_h0 - traj[None, :, probe, 3])
+        closing = np.max(np.abs(traj[None, :, probe, 4] - along), axis=(1, 2))  # (N,)
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
-            + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step + max(ttc_margin_s, headway_s) * v_max
-        near = np.any(gap <= slack, axis=(1, 2))
+            + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
+            + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
+            + headway_s * max(v_ego, float(np.max(pred_speed)))
+        near = np.any(gap <= slack[:, None, None], axis=(1, 2))
         if not np.all(near):
             keep = np.flatnonzero(near)
             pred_xy, pred_heading = pred_xy[keep], pred_heading[keep]

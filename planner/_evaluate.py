@@ -196,7 +196,8 @@ def _percentile(values: list[float] | FloatArray, q: float) -> float | None:
 def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, seed: int = 0,
              video: str | Path | None = None, progress: bool = True, *, config: PlannerConfig | None = None,
              max_episode_s: float = 60.0, mode: str = "kinematic",
-             on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+             on_episode: Callable[[dict[str, Any]], None] | None = None,
+             keep_samples: bool = False) -> dict[str, Any]:
     """Run a policy in closed loop for several seeded episodes and summarise.
 
     Parameters
@@ -223,6 +224,9 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
         How the ego follows plans (see :class:`sim.TrajectoryDriver`).
     on_episode : callable, optional
         Called with each episode's summary dictionary (for logging long runs).
+    keep_samples : bool
+        Add ``"samples"``: the ego's comfort samples (``lat_acc``, ``jerk``, ``acc`` lists, see
+        :func:`comfort_samples`) over all episodes, for distribution plots.
 
     Returns
     -------
@@ -331,7 +335,7 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
     all_samples = {k: np.concatenate(v) if v else np.zeros(0) for k, v in comfort.items()}
     n = len(per_episode)
     arrived_list = [e["arrived"] for e in per_episode if e["arrived"] is not None]
-    return {
+    result: dict[str, Any] = {
         "env": env_id,
         "policy": policy,
         "episodes": n,
@@ -356,3 +360,6 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
         "config": asdict(cfg) if policy != "idm" else None,
         "per_episode": per_episode,
     }
+    if keep_samples:
+        result["samples"] = {k: v.tolist() for k, v in all_samples.items()}
+    return result

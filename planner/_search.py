@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from mplib._dmp import to_kinematic
 from planner._config import PlannerConfig
 from planner._costs import interaction_terms, kinematic_terms
+from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
 from planner._prediction import Prediction, predict_constant_speed
 from planner._road import (
     ReferencePath,
@@ -47,6 +48,7 @@ from planner._road import (
     reference_path,
     wrap_to_pi,
 )
+from planner._rollout import RolloutCache
 from planner._world import WorldState
 
 __all__ = ["PrimitivePlanner", "SearchContext", "lane_following_plan", "PlanInfo"]
@@ -75,6 +77,11 @@ class SearchContext:
     lane_boxes : ndarray of shape (L, 4)
         Axis-aligned boxes ``[xmin, ymin, xmax, ymax]`` [m] around each nearby lane, inflated by its half
         width and a vehicle length (a cheap pre-test of the lane queries).
+    stop_s : float
+        Largest reference-path arc length of the ego's centre on any edge [m] (a closed junction gate's
+        stop line, see :mod:`planner._junction`; inf without one).
+    gate : JunctionGate or None
+        The junction gate of this decision.
     """
 
     state: WorldState
@@ -83,6 +90,8 @@ class SearchContext:
     prediction: Prediction
     exempt_follower: NDArray[np.bool_]
     lane_boxes: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
+    stop_s: float = math.inf
+    gate: JunctionGate | None = None
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -106,6 +115,12 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     path = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, reach,
                           target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
                           comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+    gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
+                         margin=config.margin_lat, emergency_decel=config.emergency_decel)
+    stop_s = math.inf
+    if gate is not None and not gate.is_open:
+        path = cap_at_stop_line(path, gate.s_stop, config.comfort_decel)
+        stop_s = gate.s_stop + 0.3
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
@@ -119,7 +134,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
     boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
     return SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
-                         exempt_follower=exempt, lane_boxes=boxes)
+                         exempt_follower=exempt, lane_boxes=boxes, stop_s=stop_s, gate=gate)
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
@@ -254,6 +269,15 @@ class PrimitivePlanner:
         self._hmin = np.array([float(p.goal_min[0]) for p in self._prims])
         self._hmax = np.array([float(p.goal_max[0]) for p in self._prims])
         self._speed_grid_deep = [self._goal_grid(m, 1, cfg.n_goal_speed_deep) for m in range(len(self._prims))]
+        # log_prior_speed(m, v) = c_m - 0.5 ((v - mu_m) / sd_m)^2: recover c, mu, sd from three speeds once
+        lp = np.stack([np.asarray(library.log_prior_speed(np.arange(len(self._prims)), v), dtype=np.float64)  # type: ignore[attr-defined]
+                       for v in (0.0, 1.0, 2.0)])
+        curv = lp[0] - 2.0 * lp[1] + lp[2]  # = -1 / sd^2
+        self._lp_a = -0.5 * curv  # logp(v) = lp0 + b v - a v^2
+        self._lp_b = lp[1] - lp[0] + self._lp_a
+        self._lp_c = lp[0]
+        n_cache = int(round(max(float(g[-1]) for g in self._dur_grid) / cfg.dt)) + 1
+        self._rollouts = RolloutCache(library, self._dur_grid, cfg.dt, n_cache)
 
     # -- grids --------------------------------------------------------------------------------
     def _duration_grid(self) -> list[FloatArray]:
@@ -459,7 +483,6 @@ class PrimitivePlanner:
                 info: PlanInfo) -> list[int]:
         """Expand nodes in one batched rollout; append the surviving children; return their ids."""
         cfg = self.config
-        lib = self.library
         dt = cfg.dt
         index, goal, dur, par, neg_logp = self._edges(ctx, nodes, parents, depth)
         b = index.shape[0]
@@ -471,7 +494,7 @@ class PrimitivePlanner:
         pyd = np.column_stack([np.array(nodes["w"])[par], np.array(nodes["a"])[par]])
         pk = np.array(nodes["k"])[par]
         n_steps = int(round(float(dur.max()) / dt)) + 1
-        _, yy, yd = lib.rollout(index, goal, dur, dt, yd0=pyd, n_steps=n_steps)  # type: ignore[attr-defined]
+        yy, yd = self._rollouts.rollout(index, goal, dur, pyd, n_steps)
         traj = to_kinematic(yy, dt, px, py, pth, pv)
         n_valid = np.round(dur / dt).astype(np.intp) + 1
         j = np.arange(n_steps)
@@ -484,8 +507,9 @@ class PrimitivePlanner:
         # --- hard constraints -----------------------------------------------------------------
         feasible, jerk2, lat2, _ = kinematic_terms(traj, yd, in_h | valid, dt, max_lat_acc=cfg.max_lat_acc,
                                                    max_curvature=cfg.max_curvature)
-        # on-road check on every other sample plus the end
-        cols = np.unique(np.concatenate([np.arange(0, n_steps, 2), [n_steps - 1]]))
+        # on-road check every third sample (0.3 s: lateral motion is slow against a lane's half width) plus
+        # each edge's end below
+        cols = np.unique(np.concatenate([np.arange(0, n_steps, 3), [n_steps - 1]]))
         pts = traj[:, cols, 1:3].reshape(-1, 2)
         ths = traj[:, cols, 3].reshape(-1)
         _, _, _, on_road = self._nearest_lane(pts, ths)
@@ -493,7 +517,8 @@ class PrimitivePlanner:
         keep = feasible & np.all(on_road, axis=1)
         end_xy = traj[rows, last, 1:3]
         end_th = traj[rows, last, 3]
-        lane_end, r_end, h_end, _ = self._nearest_lane(end_xy, end_th)
+        lane_end, r_end, h_end, end_on_road = self._nearest_lane(end_xy, end_th)
+        keep &= end_on_road
         pred = ctx.prediction
         exempt = self._exempt(ctx, traj, par, b, n_steps)
         collides, ttc_cost, _ = interaction_terms(
@@ -511,6 +536,10 @@ class PrimitivePlanner:
         travelled = np.concatenate([np.zeros((b, 1)), np.cumsum(0.5 * (vel[:, 1:] + vel[:, :-1]) * dt, axis=1)],
                                    axis=1)
         s_t = s_par[:, None] + travelled
+        if math.isfinite(ctx.stop_s):  # closed junction gate: stay behind the stop line
+            keep &= ~np.any(valid & (s_t > ctx.stop_s), axis=1)
+            if not np.any(keep):
+                return []
         v_ref_t = ctx.path.speed_at(s_t)
         w_in = np.where(in_h, 1.0, 0.0)
         speed_cost = np.sum(w_in * (vel - v_ref_t) ** 2, axis=1) * dt
@@ -593,11 +622,10 @@ class PrimitivePlanner:
         cfg = self.config
         root = depth == 0
         n_prim = cfg.max_primitives if root else cfg.max_primitives_deep
-        all_m = np.arange(len(self._prims))
         rows: list[FloatArray] = []
         for pi in parents:
             v = max(float(nodes["v"][pi]), 0.0)
-            logp = np.asarray(self.library.log_prior_speed(all_m, v), dtype=np.float64)  # type: ignore[attr-defined]
+            logp = self._lp_c + self._lp_b * v - self._lp_a * v * v  # library.log_prior_speed(all_m, v)
             # applicability: the prior at this speed, and whether the primitive's heading range can follow
             # the road over its typical duration (a left-turn primitive in a left curve)
             s_mid = float(nodes["s"][pi]) + v * np.array([float(g[len(g) // 2]) for g in self._dur_grid])

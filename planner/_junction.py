@@ -1,0 +1,211 @@
+"""Yield-then-go at unsignalised junctions: a stop line and a time-gap acceptance rule.
+
+The beam search sees a few seconds ahead with constant-speed predictions; at an intersection that is
+not enough: a plan that enters the junction and stops in it (because a crossing vehicle is predicted)
+is collision-free within the horizon but leaves the ego standing in the crossing traffic, which does not
+brake for it (highway-env's vehicles only yield by lane priority, and crossing lanes are not their
+lanes). Human drivers decide *before* the stop line whether the gap is big enough to clear the junction.
+
+Rule, evaluated at each decision while the ego's front is before the junction entry:
+
+1. Junction. On a :class:`~highway_env.road.regulation.RegulatedRoad`, a lane of the ego's reference
+   path whose start node branches to two or more nodes (the intersection's inner lanes) is junction area;
+   ``s_entry``/``s_exit`` are the path arc lengths of the first such lane's start and the last's end.
+2. Go profile. From the ego's speed, accelerate at ``junction_accel`` up to the reference speed along the
+   path until the ego's rear has left the junction (``s_exit`` + half its length + 1 m).
+3. Gap. The gap is accepted if no predicted road user (lane following at constant speed along its own
+   route, over the whole go profile) overlaps the ego's box on the go profile, with the other box
+   stretched by ``v · junction_gap_s`` along its heading: a time gap of ``junction_gap_s`` both before
+   and after.
+4. Otherwise the gate is closed: the reference speed is capped so that the ego stops with
+   ``comfort_decel`` at the stop line, and edges whose front passes it are discarded — unless the ego can
+   no longer stop before the line with ``emergency_decel`` (then it is committed and drives on).
+
+Road users standing still (``v < 0.5`` m/s, for instance those yielding at their own stop lines) are
+predicted to stay, so a queue on a side road does not block the gate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from highway_env.road.regulation import RegulatedRoad
+from numpy.typing import NDArray
+
+from planner._collision import boxes_overlap
+from planner._prediction import predict_vehicle
+from planner._road import ReferencePath
+from planner._world import WorldState
+
+__all__ = ["JunctionGate", "junction_span", "junction_gate", "cap_at_stop_line"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class JunctionGate:
+    """Outcome of the gap-acceptance rule at one decision.
+
+    Attributes
+    ----------
+    s_entry, s_exit : float
+        Path arc lengths of the junction's entry (stop line) and exit [m].
+    is_open : bool
+        The ego may enter (gap accepted, already committed or inside).
+    s_stop : float
+        Largest path arc length of the ego's centre while the gate is closed [m].
+    blocker : int
+        Index in ``state.others`` of the road user that closed the gate (-1 if open).
+    conflict_t : float
+        Time on the go profile of the first conflict with it [s] (nan if open).
+    """
+
+    s_entry: float
+    s_exit: float
+    is_open: bool
+    s_stop: float
+    blocker: int = -1
+    conflict_t: float = float("nan")
+
+
+def junction_span(state: WorldState, path: ReferencePath) -> tuple[float, float] | None:
+    """Return the path arc lengths ``(s_entry, s_exit)`` of the first junction on the ego's path, or None.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot (road and network).
+    path : ReferencePath
+        The ego's reference path.
+
+    Returns
+    -------
+    tuple of float or None
+        Entry and exit [m]; None on roads without junctions (not a ``RegulatedRoad``).
+    """
+    if not isinstance(state.road, RegulatedRoad):
+        return None
+    graph = state.road.network.graph
+    inner = [li for li in path.lane_indices if len(graph.get(li[0], {})) >= 2]
+    if not inner:
+        return None
+    first = state.road.network.get_lane(inner[0])
+    run = [inner[0]]
+    for li in path.lane_indices[path.lane_indices.index(inner[0]) + 1:]:
+        if li in inner:
+            run.append(li)
+        else:
+            break
+    last = state.road.network.get_lane(run[-1])
+    ends = np.array([first.position(0.0, 0.0), last.position(float(last.length), 0.0)])
+    s, _ = path.project(ends)
+    return float(s[0]), float(s[1])
+
+
+def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: float, dt: float,
+                t_max: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return times, arc lengths and speeds of accelerating along the path until ``s_end`` (or ``t_max``)."""
+    n = int(np.ceil(t_max / dt)) + 1
+    t = np.arange(n) * dt
+    s = np.empty(n)
+    v = np.empty(n)
+    s[0], v[0] = s0, v0
+    for k in range(1, n):
+        v_ref = float(path.speed_at(s[k - 1]))
+        v[k] = min(max(v[k - 1], v_ref), v[k - 1] + accel * dt) if v[k - 1] < v_ref else v_ref
+        v[k] = max(v[k], 1.0)
+        s[k] = s[k - 1] + 0.5 * (v[k] + v[k - 1]) * dt
+        if s[k] >= s_end:
+            return t[: k + 1], s[: k + 1], v[: k + 1]
+    return t, s, v
+
+
+def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel: float, margin: float,
+                  emergency_decel: float, dt: float = 0.2, t_max: float = 12.0,
+                  max_range: float = 120.0) -> JunctionGate | None:
+    """Apply the gap-acceptance rule of the module docstring.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot.
+    path : ReferencePath
+        The ego's reference path.
+    gap_s : float
+        Accepted time gap before and after each crossing road user [s].
+    accel : float
+        Acceleration of the go profile [m/s²].
+    margin : float
+        Extra half-size of the other boxes [m].
+    emergency_decel : float
+        Deceleration that decides whether the ego can still stop before the line [m/s²].
+    dt : float
+        Step of the go profile [s].
+    t_max : float
+        Longest go profile [s].
+    max_range : float
+        Road users farther than this from the ego are ignored [m].
+
+    Returns
+    -------
+    JunctionGate or None
+        None where the path has no junction ahead (or the ego is past its entry).
+    """
+    span = junction_span(state, path)
+    if span is None:
+        return None
+    s_entry, s_exit = span
+    half_len = 0.5 * state.ego_length
+    s_ego = path.s_ego
+    s_stop = s_entry - half_len - 0.5
+    if s_ego + half_len > s_entry or s_exit <= s_entry:  # inside (or past): committed
+        return JunctionGate(s_entry, s_exit, True, s_stop)
+    v0 = max(float(state.ego[3]), 0.0)
+    if s_stop - s_ego < v0 * v0 / (2.0 * emergency_decel):  # cannot stop any more: committed
+        return JunctionGate(s_entry, s_exit, True, s_stop)
+    t, s, _ = _go_profile(path, s_ego, v0, s_exit + half_len + 1.0, accel, dt, t_max)
+    xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
+    head = path.heading_at(s)
+    ego_half = np.array([half_len + margin, 0.5 * state.ego_width + margin])
+    network = state.road.network
+    for i, other in enumerate(state.others):
+        if float(np.hypot(*(other.state[:2] - state.ego[:2]))) > max_range:
+            continue
+        v_o = float(other.state[3])
+        if other.static or v_o < 0.5:
+            o_xy = np.broadcast_to(other.state[:2], xy.shape)
+            o_h = np.full(t.shape, float(other.state[2]))
+            stretch = 0.0
+        else:
+            o_xy, o_h = predict_vehicle(network, other, t)
+            stretch = v_o * gap_s
+        # the search handles road users ahead in the ego's own lane and road (followers, leaders)
+        if other.lane_index is not None and other.lane_index[:2] == state.ego_lane_index[:2]:
+            continue
+        o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
+        hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
+        if np.any(hit):
+            return JunctionGate(s_entry, s_exit, False, s_stop, i, float(t[np.argmax(hit)]))
+    return JunctionGate(s_entry, s_exit, True, s_stop)
+
+
+def cap_at_stop_line(path: ReferencePath, s_stop: float, decel: float) -> ReferencePath:
+    """Return a reference path whose speed profile stops at ``s_stop`` with deceleration ``decel``.
+
+    Parameters
+    ----------
+    path : ReferencePath
+        The reference path.
+    s_stop : float
+        Arc length where the speed reaches zero [m].
+    decel : float
+        Deceleration [m/s²].
+
+    Returns
+    -------
+    ReferencePath
+        A copy with ``v_ref ≤ sqrt(2 decel (s_stop − s))₊``.
+    """
+    cap = np.sqrt(2.0 * decel * np.maximum(s_stop - path.s, 0.0))
+    return replace(path, v_ref=np.minimum(path.v_ref, cap))

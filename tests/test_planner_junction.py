@@ -1,0 +1,142 @@
+"""Tests of the rollout cache, the junction gate (yield-then-go) and the planner's use of the learned library."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import numpy as np
+import pytest
+
+from planner import PlannerConfig, PrimitivePlanner, WorldState
+from planner._junction import cap_at_stop_line, junction_gate, junction_span
+from planner._road import reference_path
+from planner._rollout import RolloutCache
+from planner._world import OtherVehicle
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    from mplib._library import toy_library
+
+    return toy_library()
+
+
+def test_rollout_cache_reproduces_library_rollout(toy):
+    rng = np.random.default_rng(3)
+    grids = [np.array([1.0, 1.7, 3.0])] * len(toy)
+    cache = RolloutCache(toy, grids, 0.1, 31)
+    b = 64
+    idx = rng.integers(0, len(toy), b)
+    goal = rng.normal(size=(b, 2)) * [0.3, 3.0]
+    dur = rng.choice([1.0, 1.7, 3.0], b)
+    yd0 = rng.normal(size=(b, 2))
+    for n in (31, 18):
+        y, yd = cache.rollout(idx, goal, dur, yd0, n)
+        _, y_ref, yd_ref = toy.rollout(idx, goal, dur, 0.1, yd0=yd0, n_steps=n)
+        np.testing.assert_allclose(y, y_ref, atol=1e-10)
+        np.testing.assert_allclose(yd, yd_ref, atol=1e-9)
+    # off-grid durations fall back to the library
+    y, _ = cache.rollout(idx[:3], goal[:3], np.array([1.3, 2.2, 0.8]), yd0[:3], 25)
+    _, y_ref, _ = toy.rollout(idx[:3], goal[:3], np.array([1.3, 2.2, 0.8]), 0.1, yd0=yd0[:3], n_steps=25)
+    np.testing.assert_allclose(y, y_ref, atol=1e-12)
+
+
+def test_planner_log_prior_matches_library(toy):
+    planner = PrimitivePlanner(toy)
+    for v in (0.0, 4.5, 13.0, 31.0):
+        ours = planner._lp_c + planner._lp_b * v - planner._lp_a * v * v
+        np.testing.assert_allclose(ours, toy.log_prior_speed(np.arange(len(toy)), v), atol=1e-9)
+
+
+def _intersection_state(seed: int = 0):
+    env = gym.make("intersection-v0")
+    env.reset(seed=seed)
+    return env, WorldState.from_env(env)
+
+
+def _path(state, cfg=PlannerConfig()):
+    return reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, 120.0,
+                          target_speed=cfg.target_speed, respect_speed_limit=True,
+                          comfort_lat_acc=cfg.comfort_lat_acc, comfort_decel=cfg.comfort_decel)
+
+
+def test_junction_span_on_intersection_and_none_on_highway():
+    env, state = _intersection_state()
+    path = _path(state)
+    span = junction_span(state, path)
+    assert span is not None
+    s_entry, s_exit = span
+    # the ego's incoming lane o0 -> ir0 ends at the junction: entry is that lane's end, 100 m long
+    lane = state.road.network.get_lane(state.ego_lane_index)
+    s_lane_end, _ = path.project(np.array([lane.position(lane.length, 0.0)]))
+    assert s_entry == pytest.approx(float(s_lane_end[0]), abs=0.5)
+    assert s_exit > s_entry + 15.0  # a left turn of radius 13 m: about 20 m of arc
+    env.close()
+    hw = gym.make("highway-fast-v0")
+    hw.reset(seed=0)
+    st = WorldState.from_env(hw)
+    assert junction_span(st, _path(st)) is None
+    hw.close()
+
+
+def test_gate_closes_for_a_crossing_vehicle_and_opens_without_traffic():
+    env, state = _intersection_state()
+    path = _path(state)
+    empty = dataclasses.replace(state, others=[])
+    gate = junction_gate(empty, path, gap_s=1.0, accel=2.5, margin=0.3, emergency_decel=6.0)
+    assert gate is not None and gate.is_open and gate.blocker == -1
+    s_entry, _ = junction_span(state, path)
+    # a priority vehicle on the horizontal road, timed to be in the crossing when the ego gets there
+    lane_index = ("o1", "ir1", 0)
+    lane = state.road.network.get_lane(lane_index)
+    t_ego = (s_entry - path.s_ego) / max(float(state.ego[3]), 1.0)
+    s_other = lane.length - 8.0 * t_ego
+    pos = lane.position(s_other, 0.0)
+    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
+                            lane_index=lane_index, target_lane_index=lane_index,
+                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    busy = dataclasses.replace(state, others=[crossing])
+    gate = junction_gate(busy, path, gap_s=1.0, accel=2.5, margin=0.3, emergency_decel=6.0)
+    assert gate is not None and not gate.is_open and gate.blocker == 0 and gate.conflict_t > 0
+    # the same vehicle standing still (yielding) does not block
+    parked = dataclasses.replace(crossing, state=np.array([*crossing.state[:3], 0.0]))
+    assert junction_gate(dataclasses.replace(state, others=[parked]), path, gap_s=1.0, accel=2.5, margin=0.3,
+                         emergency_decel=6.0).is_open
+    env.close()
+
+
+def test_cap_at_stop_line_is_a_braking_parabola():
+    env, state = _intersection_state()
+    path = _path(state)
+    capped = cap_at_stop_line(path, s_stop=40.0, decel=2.0)
+    assert np.all(capped.v_ref <= path.v_ref + 1e-12)
+    assert np.all(capped.v_ref[path.s >= 40.0] == 0.0)
+    before = path.s < 30.0
+    expect = np.minimum(path.v_ref[before], np.sqrt(4.0 * (40.0 - path.s[before])))
+    np.testing.assert_allclose(capped.v_ref[before], expect)
+    env.close()
+
+
+def test_closed_gate_keeps_plans_behind_the_stop_line(toy):
+    env, state = _intersection_state()
+    path = _path(state)
+    s_entry, _ = junction_span(state, path)
+    lane_index = ("o1", "ir1", 0)
+    lane = state.road.network.get_lane(lane_index)
+    pos = lane.position(lane.length - 25.0, 0.0)
+    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(lane.length - 25.0), 8.0]), length=5.0,
+                            width=2.0, lane_index=lane_index, target_lane_index=lane_index,
+                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    busy = dataclasses.replace(state, others=[crossing])
+    planner = PrimitivePlanner(toy)
+    traj = planner.plan(busy)
+    assert planner._ctx.gate is not None and not planner._ctx.gate.is_open
+    s_plan, _ = path.project(traj[:, 1:3])
+    assert np.all(s_plan + 0.5 * state.ego_length <= s_entry + 0.5)
+    assert traj.shape[1] == 5 and np.all(np.isfinite(traj))
+    env.close()
