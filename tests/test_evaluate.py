@@ -17,9 +17,10 @@ warnings.filterwarnings("ignore", category=DeprecationWarning)
 
 @pytest.fixture(scope="module")
 def library():
-    from mplib._library import toy_library
+    # the default library of `mplib evaluate` (learned from the bundled logs, ~5 s once per process)
+    from mplib._library import bundled_library
 
-    return toy_library()
+    return bundled_library()
 
 
 def _check_common(result, episodes):
@@ -40,7 +41,7 @@ def test_highway_fast_primitives_safe_and_fast(highway_fast):
     r = highway_fast
     _check_common(r, 2)
     assert r["collision_rate"] == 0.0 and r["offroad_rate"] == 0.0 and r["success_rate"] == 1.0
-    assert r["mean_speed_mps"] > 23.0  # IDM/MOBIL: about 21 m/s
+    assert r["mean_speed_mps"] > 25.0  # IDM/MOBIL: about 21 m/s; starts at 25 m/s
     assert r["human_likeness"] is not None and r["human_likeness"] >= 0.0
 
 
@@ -60,10 +61,13 @@ def test_other_scenarios_primitives_no_collision(library, env_id):
     assert r["success_rate"] == 1.0
 
 
-def test_intersection_primitives_returns_plans(library):
-    r = evaluate("intersection-v0", "primitives", library, episodes=1, seed=1, progress=False)
-    _check_common(r, 1)
+def test_intersection_primitives_yields_without_collision(library):
+    r = evaluate("intersection-v0", "primitives", library, episodes=2, seed=0, progress=False)
+    _check_common(r, 2)
     assert r["arrived_rate"] is not None
+    assert r["collision_rate"] == 0.0 and r["success_rate"] == 1.0  # time limit reached or arrived, no crash
+    assert r["offroad_rate"] == 0.0
+    assert r["distance_m"] > 20.0  # approaches the stop line instead of standing at the start
 
 
 def test_highway_v0_short_no_collision(library):
