@@ -159,7 +159,9 @@ def markdown_table(results: list[dict[str, Any]], library_name: str) -> str:
     """The metrics table (one row per env × policy)."""
     head = "| env | policy | episodes | " + " | ".join(c[1] for c in COLUMNS) + " |"
     rule = "|" + "---|" * (3 + len(COLUMNS))
-    rows = [f"Library: {library_name}. Seeds: episode k of each row uses seed `seed + k`.", "", head, rule]
+    rows = [f"Library: {library_name}. Seeds: episode k of each row uses seed `seed + k`. Success: the episode "
+            "ended by the env's own time limit or arrival without a crash (episodes cut short by the script's "
+            "cap, as in --quick and for highway-v0, count as no success).", "", head, rule]
     for r in results:
         cells = []
         for key, _, fmt in COLUMNS:

@@ -107,7 +107,7 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
                 t_max: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Return times, arc lengths and speeds of accelerating along the path until ``s_end`` (or ``t_max``)."""
     n = int(np.ceil(t_max / dt)) + 1
-    t = np.arange(n) * dt
+    t: FloatArray = np.arange(n, dtype=np.float64) * dt
     s = np.empty(n)
     v = np.empty(n)
     s[0], v[0] = s0, v0

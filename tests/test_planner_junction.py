@@ -59,7 +59,8 @@ def _intersection_state(seed: int = 0):
     return env, WorldState.from_env(env)
 
 
-def _path(state, cfg=PlannerConfig()):
+def _path(state):
+    cfg = PlannerConfig()
     return reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, 120.0,
                           target_speed=cfg.target_speed, respect_speed_limit=True,
                           comfort_lat_acc=cfg.comfort_lat_acc, comfort_decel=cfg.comfort_decel)
