@@ -76,8 +76,9 @@ class PlannerConfig:
     ttc_margin_s: float = 2.0  # [s] time-to-collision below which the TTC cost applies
     headway_s: float = 0.6  # [s] time headway to a leader below which the TTC cost applies
     perception_range: float = 150.0  # [m] other vehicles farther than this are ignored
-    junction_gap_s: float = 1.0  # [s] time gap accepted before entering a junction (planner._junction)
+    junction_gap_s: float = 0.3  # [s] time gap accepted before entering a junction (planner._junction)
     junction_accel: float = 2.5  # [m/s^2] acceleration assumed when checking a junction gap
+    junction_stop_decel: float = 3.5  # [m/s^2] braking towards a closed junction gate's stop line
     # --- cost weights -------------------------------------------------------------------------
     w_progress: float = 1.0  # per [m] of progress deficit vs. the reference speed
     w_speed: float = 0.3  # per [(m/s)^2 s] squared deviation from the reference speed
@@ -100,7 +101,8 @@ class PlannerConfig:
         positive: dict[str, float] = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
                     "max_lat_acc": 50.0, "comfort_lat_acc": 50.0, "comfort_decel": 20.0,
                     "emergency_decel": 20.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
-                    "perception_range": 10000.0, "junction_accel": 20.0, "min_edge_s": 60.0, "max_edge_s": 60.0}
+                    "perception_range": 10000.0, "junction_accel": 20.0,
+                    "junction_stop_decel": 20.0, "min_edge_s": 60.0, "max_edge_s": 60.0}
         for name, high in positive.items():
             _check_range(name, getattr(self, name), 0.0, high, low_open=True)
         nonneg: dict[str, float] = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0,

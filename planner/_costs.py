@@ -209,13 +209,22 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     lat = -d[..., 0] * s + d[..., 1] * c
     in_path = np.abs(lat) < ego_half[1] + pred_half[None, :, None, 1] + margin_lat
     gap = np.abs(lon) - ego_half[0] - pred_half[None, :, None, 0]
-    v_other_along = pred_speed[None, :, None] * np.cos(o_h - ex_h)
-    closing = np.where(lon >= 0, ex_v - v_other_along, v_other_along - ex_v)
     relevant = in_path & sub_valid[:, None, :] & ~ex & (gap > -1e3)
-    gap_pos = np.maximum(gap, 0.05)
-    ttc = np.where(relevant & (closing > 1e-3), gap_pos / np.maximum(closing, 1e-3), np.inf)
-    follower_speed = np.where(lon >= 0, ex_v, v_other_along)  # who is behind keeps the time gap
-    time_gap = np.where(relevant, gap_pos / np.maximum(follower_speed, 1.0), np.inf)
-    pen = np.maximum(ttc_margin_s - ttc, 0.0) ** 2 + np.maximum(headway_s - time_gap, 0.0) ** 2
-    pen = np.where(relevant, pen, 0.0)
-    return collides, pen.max(axis=(1, 2)), ttc.min(axis=(1, 2))
+    # the terms below only exist on the few (edge, road user, sample) triples in the ego's path: evaluate
+    # them there and reduce per edge
+    ib, io, it = np.nonzero(relevant)
+    ttc_min = np.full(b, np.inf)
+    pen_max = np.zeros(b)
+    if ib.size:
+        lon_r = lon[ib, io, it]
+        ev = ex_v[ib, 0, it]
+        v_other_along = pred_speed[io] * np.cos(o_h[ib, io, it] - ex_h[ib, 0, it])
+        closing = np.where(lon_r >= 0, ev - v_other_along, v_other_along - ev)
+        gap_pos = np.maximum(gap[ib, io, it], 0.05)
+        ttc = np.where(closing > 1e-3, gap_pos / np.maximum(closing, 1e-3), np.inf)
+        follower_speed = np.where(lon_r >= 0, ev, v_other_along)  # who is behind keeps the time gap
+        time_gap = gap_pos / np.maximum(follower_speed, 1.0)
+        pen = np.maximum(ttc_margin_s - ttc, 0.0) ** 2 + np.maximum(headway_s - time_gap, 0.0) ** 2
+        np.minimum.at(ttc_min, ib, ttc)
+        np.maximum.at(pen_max, ib, pen)
+    return collides, pen_max, ttc_min

@@ -21,6 +21,9 @@ Rule, evaluated at each decision while the ego's front is before the junction en
    ``comfort_decel`` at the stop line, and edges whose front passes it are discarded — unless the ego can
    no longer stop before the line with ``emergency_decel`` (then it is committed and drives on).
 
+The planner (:func:`planner._search.build_context`) adds a second condition before the line: the go
+profile must also pass the search's own collision check over the planning horizon.
+
 Road users standing still (``v < 0.5`` m/s, for instance those yielding at their own stop lines) are
 predicted to stay, so a queue on a side road does not block the gate.
 """

@@ -22,14 +22,24 @@ found. The plan returned is that leaf's sequence; the closed loop executes ``rep
 
 Safety. Edges that collide with a predicted road user (inflated boxes), leave the road, or exceed the
 curvature or lateral-acceleration limits are discarded. When no first edge survives, the plan is an
-emergency stop in lane (``emergency_decel``, lane centre). ``plan`` has no failure path: every branch
-returns an array of shape (n, 5).
+emergency stop in lane (``emergency_decel``, lane centre). When no sequence reaches the horizon and the
+best short one, continued by a hard stop (``emergency_decel``, straight on), fails the collision check,
+the plan is the gentlest in-lane braking (``comfort_decel`` .. ``emergency_decel``) that passes it:
+without this the ego kept executing 1 s plans that did not brake while closing on a slow leader with the
+next lane taken (highway-fast-v0 seed 37). ``plan`` has no failure path: every branch returns an array
+of shape (n, 5).
+
+Junctions. With an open junction gate (:mod:`planner._junction`) the gate's go profile on the path's
+centre line is checked with the same collision test; if it fails while the ego can still stop at the
+line, the gate is closed again (the gate accepts a small time gap, this check has the search's growing
+margins over the whole horizon); if it passes, it replaces a search plan that travels less far, so that
+the ego clears the junction instead of creeping into it.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,6 +92,8 @@ class SearchContext:
         stop line, see :mod:`planner._junction`; inf without one).
     gate : JunctionGate or None
         The junction gate of this decision.
+    go_plan : ndarray of shape (n, 5) or None
+        Collision-free go profile through an open junction gate (see ``PrimitivePlanner._junction_go``).
     """
 
     state: WorldState
@@ -92,6 +104,7 @@ class SearchContext:
     lane_boxes: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
     stop_s: float = math.inf
     gate: JunctionGate | None = None
+    go_plan: FloatArray | None = None
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -117,10 +130,6 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                           comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
                          margin=config.margin_lat, emergency_decel=config.emergency_decel)
-    stop_s = math.inf
-    if gate is not None and not gate.is_open:
-        path = cap_at_stop_line(path, gate.s_stop, config.comfort_decel)
-        stop_s = gate.s_stop + 0.3
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
@@ -133,8 +142,63 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             s_o, _ = lane_local(ego_lane, prediction.xy[i, 0])
             exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
     boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
-    return SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
-                         exempt_follower=exempt, lane_boxes=boxes, stop_s=stop_s, gate=gate)
+    ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
+                        exempt_follower=exempt, lane_boxes=boxes, gate=gate)
+    if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
+        go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
+                                 accel=config.junction_accel)
+        if not _plan_collides(ctx, config, go):
+            ctx.go_plan = go
+        elif path.s_ego + 0.5 * state.ego_length <= gate.s_entry and gate.s_stop - path.s_ego >= (
+                float(state.ego[3]) ** 2 / (2.0 * config.emergency_decel)):
+            # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
+            # waiting rather than creeping into the junction
+            ctx.gate = gate = replace(gate, is_open=False)
+    if gate is not None and not gate.is_open:
+        ctx.path = cap_at_stop_line(path, gate.s_stop, config.junction_stop_decel)
+        ctx.stop_s = gate.s_stop + 0.3
+    return ctx
+
+
+def _exempt_pairs(ctx: SearchContext, traj: FloatArray) -> NDArray[np.bool_]:
+    """Pairs (plan, road user, sample) where a follower in the ego's start lane is not checked."""
+    b, n_steps = traj.shape[0], traj.shape[1]
+    n_other = ctx.prediction.n
+    if n_other == 0 or not np.any(ctx.exempt_follower):
+        return np.zeros((b, n_other, n_steps), dtype=bool)
+    lane = ctx.state.road.network.get_lane(ctx.state.ego_lane_index)
+    _, r = lane_local(lane, traj[..., 1:3])
+    in_lane = np.abs(r) < 0.5 * float(lane.width_at(0.0)) - 0.25 * ctx.state.ego_width
+    return in_lane[:, None, :] & ctx.exempt_follower[None, :, None]
+
+
+def _with_hard_stop(plan: FloatArray, horizon_k: int, cfg: PlannerConfig) -> FloatArray:
+    """Extend a plan shorter than the horizon by an ``emergency_decel`` stop straight along its end heading."""
+    n_rest = horizon_k + 1 - plan.shape[0]
+    if n_rest <= 0:
+        return plan
+    t_end, x, y, th, v = (float(c) for c in plan[-1])
+    tt = np.arange(1, n_rest + 1) * cfg.dt
+    t_stop = v / cfg.emergency_decel
+    tc = np.minimum(tt, t_stop)
+    dist = v * tc - 0.5 * cfg.emergency_decel * tc**2
+    tail = np.column_stack([t_end + tt, x + dist * math.cos(th), y + dist * math.sin(th), np.full(n_rest, th),
+                            np.maximum(v - cfg.emergency_decel * tt, 0.0)])
+    return np.concatenate([plan, tail])
+
+
+def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> bool:
+    """Whether one plan ``(n, 5)`` (t from 0 on the prediction grid) fails the search's collision check."""
+    pred = ctx.prediction
+    n = plan.shape[0]
+    k_index = np.minimum(np.arange(n), pred.times.shape[0] - 1)[None, :]
+    collides, _, _ = interaction_terms(
+        plan[None], np.ones((1, n), dtype=bool), k_index, pred.xy, pred.heading, pred.speed,
+        np.column_stack([pred.length, pred.width]) / 2.0,
+        np.array([ctx.state.ego_length, ctx.state.ego_width]) / 2.0, _exempt_pairs(ctx, plan[None]),
+        margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth, dt=cfg.dt,
+        ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s)
+    return bool(collides[0])
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
@@ -171,6 +235,10 @@ class PlanInfo:
         Edges rolled out.
     cost : float
         Cost of the returned plan (inf for the emergency plan).
+    junction_go : bool
+        The go profile through an open junction gate replaced the search plan.
+    braking : bool
+        No plan reached the horizon and an in-lane braking plan was returned instead.
     sequence : list of (primitive index, Δθ, Δv, T)
         The primitives of the returned plan.
     """
@@ -180,11 +248,16 @@ class PlanInfo:
     edges: int = 0
     cost: float = math.inf
     sequence: list[tuple[int, float, float, float]] = field(default_factory=list)
+    junction_go: bool = False
+    braking: bool = False
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
-                        tau_lateral: float = 1.0) -> FloatArray:
+                        tau_lateral: float = 1.0, accel: float = 0.0) -> FloatArray:
     """Follow the reference path's centre line with constant deceleration (0: constant speed).
+
+    With ``accel > 0`` (and ``decel == 0``) the speed instead rises at ``accel`` up to the path's
+    reference speed and then follows it.
 
     The lateral offset to the centre line decays with time constant ``tau_lateral`` and the initial
     heading error with half of it, so the plan starts exactly at the ego state.
@@ -203,6 +276,8 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
         Sample step [s].
     tau_lateral : float
         Lateral convergence time constant [s].
+    accel : float
+        Acceleration towards the reference speed [m/s²], ≥ 0 (used when ``decel`` is 0).
 
     Returns
     -------
@@ -218,11 +293,19 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
         tt = np.minimum(t, t_stop)
         v = np.maximum(v0 - decel * t, 0.0)
         dist = v0 * tt - 0.5 * decel * tt**2
-    else:
-        v = np.full(n, v0)
-        dist = v0 * t
     s0_arr, r0_arr = path.project(state.ego[None, :2])
     s0, r0 = float(s0_arr[0]), float(r0_arr[0])
+    if decel <= 0 and accel > 0:
+        v = np.empty(n)
+        dist = np.empty(n)
+        v[0], dist[0] = v0, 0.0
+        for q in range(1, n):
+            v_ref = float(path.speed_at(s0 + dist[q - 1]))
+            v[q] = min(v[q - 1] + accel * dt, max(v_ref, v[q - 1] - accel * dt))
+            dist[q] = dist[q - 1] + 0.5 * (v[q] + v[q - 1]) * dt
+    elif decel <= 0:
+        v = np.full(n, v0)
+        dist = v0 * t
     s = s0 + dist
     h = path.heading_at(s)
     pts = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
@@ -263,6 +346,7 @@ class PrimitivePlanner:
         self._last_time = -math.inf
         self._prims = list(getattr(library, "primitives"))  # noqa: B009 - duck-typed library
         self._dur_grid = self._duration_grid()
+        self._dur_mid = np.array([float(g[len(g) // 2]) for g in self._dur_grid])  # [s] typical duration
         cfg = self.config
         self._head_grid = [self._goal_grid(m, 0, cfg.n_goal_heading) for m in range(len(self._prims))]
         self._speed_grid = [self._goal_grid(m, 1, cfg.n_goal_speed) for m in range(len(self._prims))]
@@ -336,6 +420,7 @@ class PrimitivePlanner:
         yd0 = self._initial_rates(state)
         info = PlanInfo()
         traj = self._search(ctx, yd0, info)
+        traj = self._junction_go(ctx, traj, info)
         if traj is None:
             info.emergency = True
             traj = lane_following_plan(state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s,
@@ -346,6 +431,29 @@ class PrimitivePlanner:
         return traj
 
     # -- internals ------------------------------------------------------------------------------
+    def _junction_go(self, ctx: SearchContext, traj: FloatArray | None, info: PlanInfo) -> FloatArray | None:
+        """Drive through an open junction gate on the reference path if the search dawdles.
+
+        Once the gap is accepted the ego must clear the junction briskly: a beam-search plan that slows
+        down in front of or inside the junction (its primitives from standstill cannot follow a tight turn
+        at speed, and a stop is always collision-free against constant-speed predictions) leaves it
+        standing in the crossing traffic's path. The candidate is the gate's go profile (accelerate at
+        ``junction_accel`` up to the reference speed, on the path's centre line), checked in
+        :func:`build_context` with the search's collision test; it replaces the search plan when that
+        travels less far within the horizon.
+        """
+        go = ctx.go_plan
+        if go is None:
+            return traj
+        if traj is not None:
+            k = min(go.shape[0], traj.shape[0]) - 1
+            d_go = float(np.sum(np.hypot(*np.diff(go[: k + 1, 1:3], axis=0).T)))
+            d_plan = float(np.sum(np.hypot(*np.diff(traj[: k + 1, 1:3], axis=0).T)))
+            if d_plan >= d_go - 1.0:
+                return traj
+        info.junction_go = True
+        return go
+
     def _initial_rates(self, state: WorldState) -> FloatArray:
         """Heading rate and acceleration of the previous plan now, for continuity [rad/s, m/s²]."""
         plan = self._last_plan
@@ -408,8 +516,30 @@ class PrimitivePlanner:
         # shorter one, whatever its extrapolated cost: the shorter one hides what comes after its end
         complete_leaves = [(c, i) for c, i in leaves if nodes["k"][i] >= horizon_k]
         best_cost, best = min(complete_leaves or leaves)
+        plan = self._reconstruct(nodes, best, info)
+        if not complete_leaves and _plan_collides(ctx, cfg, _with_hard_stop(plan, horizon_k, cfg)):
+            # nothing verified to the horizon, and not even a hard stop after the best short plan is safe
+            # (typically closing fast on a slow leader with the neighbour lanes taken): brake in lane now,
+            # as gently as passes the check, rather than execute a plan without a continuation
+            brake = self._braking_plan(ctx)
+            if brake is not None:
+                info.braking = True
+                info.sequence = []
+                return brake
         info.cost = float(best_cost)
-        return self._reconstruct(nodes, best, info)
+        return plan
+
+    def _braking_plan(self, ctx: SearchContext) -> FloatArray | None:
+        """Gentlest in-lane braking plan (comfort to emergency deceleration) that passes the collision check.
+
+        None where no braking plan passes.
+        """
+        cfg = self.config
+        for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():
+            plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+            if not _plan_collides(ctx, cfg, plan):
+                return plan
+        return None
 
     def _select(self, nodes: dict[str, list], candidates: list[int], budget: int, horizon_k: int) -> list[int]:
         """Best nodes by cost rate, one per (lane, speed bin) first, then the rest by cost."""
@@ -561,22 +691,24 @@ class PrimitivePlanner:
         sel = np.flatnonzero(keep & np.isfinite(cost))
         end = traj[sel, last[sel]]
         end_yd = yd[sel, last[sel]]
-        for q, e in enumerate(sel):
-            nodes["x"].append(float(end[q, 1]))
-            nodes["y"].append(float(end[q, 2]))
-            nodes["th"].append(float(end[q, 3]))
-            nodes["v"].append(float(end[q, 4]))
-            nodes["w"].append(float(end_yd[q, 0]))
-            nodes["a"].append(float(end_yd[q, 1]) if end[q, 4] > 0 else 0.0)
-            nodes["k"].append(int(pk[e] + last[e]))
-            nodes["cost"].append(float(cost[e]))
-            nodes["parent"].append(int(par[e]))
-            nodes["s"].append(float(s_end_proj[e]))
-            nodes["lane"].append(int(lane_end[e]))
-            nodes["edge"].append((traj[e, : last[e] + 1], int(index[e]), float(goal[e, 0]), float(goal[e, 1]),
-                                  float(dur[e])))
-            nodes["depth"].append(depth + 1)
-            out.append(base + q)
+        # bulk appends: per-child Python bookkeeping was a measurable share of the planning time
+        nodes["x"].extend(end[:, 1].tolist())
+        nodes["y"].extend(end[:, 2].tolist())
+        nodes["th"].extend(end[:, 3].tolist())
+        nodes["v"].extend(end[:, 4].tolist())
+        nodes["w"].extend(end_yd[:, 0].tolist())
+        nodes["a"].extend(np.where(end[:, 4] > 0, end_yd[:, 1], 0.0).tolist())
+        nodes["k"].extend((pk[sel] + last[sel]).tolist())
+        nodes["cost"].extend(cost[sel].tolist())
+        nodes["parent"].extend(par[sel].tolist())
+        nodes["s"].extend(s_end_proj[sel].tolist())
+        nodes["lane"].extend(lane_end[sel].tolist())
+        last_l = last[sel].tolist()
+        nodes["edge"].extend(zip([traj[e, : n_e + 1] for e, n_e in zip(sel.tolist(), last_l, strict=True)],
+                                 index[sel].tolist(), goal[sel, 0].tolist(), goal[sel, 1].tolist(),
+                                 dur[sel].tolist(), strict=True))
+        nodes["depth"].extend([depth + 1] * sel.shape[0])
+        out.extend(range(base, base + sel.shape[0]))
         return out
 
     def _heading_targets(self, ctx: SearchContext, nodes: dict[str, list], pi: int, durs: FloatArray,
@@ -628,7 +760,7 @@ class PrimitivePlanner:
             logp = self._lp_c + self._lp_b * v - self._lp_a * v * v  # library.log_prior_speed(all_m, v)
             # applicability: the prior at this speed, and whether the primitive's heading range can follow
             # the road over its typical duration (a left-turn primitive in a left curve)
-            s_mid = float(nodes["s"][pi]) + v * np.array([float(g[len(g) // 2]) for g in self._dur_grid])
+            s_mid = float(nodes["s"][pi]) + v * self._dur_mid
             need = wrap_to_pi(ctx.path.heading_at(s_mid) - float(nodes["th"][pi]))
             outside = np.maximum(self._hmin - need, 0.0) + np.maximum(need - self._hmax, 0.0)
             order = np.argsort(-(logp - 50.0 * outside), kind="stable")[:n_prim]
@@ -657,7 +789,15 @@ class PrimitivePlanner:
                     rows.append(block)
         table = np.concatenate(rows)
         key = np.round(table[:, :5] * np.array([1, 1, 100, 1e3, 1e2])).astype(np.int64)
-        _, first = np.unique(key, axis=0, return_index=True)
+        key -= key.min(axis=0)
+        bits = [int(c).bit_length() for c in key.max(axis=0)]
+        if sum(bits) <= 62:  # pack the columns into one int64: 1-D unique is ~20x faster than axis=0
+            packed = np.zeros(key.shape[0], dtype=np.int64)
+            for col, nb in enumerate(bits):
+                packed = (packed << nb) | key[:, col]
+            _, first = np.unique(packed, return_index=True)
+        else:
+            _, first = np.unique(key, axis=0, return_index=True)
         table = table[np.sort(first)]
         return (table[:, 1].astype(np.intp), table[:, 3:5].copy(), table[:, 2].copy(),
                 table[:, 0].astype(np.intp), table[:, 5].copy())
@@ -665,13 +805,7 @@ class PrimitivePlanner:
     def _exempt(self, ctx: SearchContext, traj: FloatArray, par: IntArray, b: int, n_steps: int
                 ) -> NDArray[np.bool_]:
         """Pairs (edge, road user, sample) where a follower in the ego's start lane is not checked."""
-        n_other = ctx.prediction.n
-        if n_other == 0 or not np.any(ctx.exempt_follower):
-            return np.zeros((b, n_other, n_steps), dtype=bool)
-        lane = ctx.state.road.network.get_lane(ctx.state.ego_lane_index)
-        _, r = lane_local(lane, traj[..., 1:3])
-        in_lane = np.abs(r) < 0.5 * float(lane.width_at(0.0)) - 0.25 * ctx.state.ego_width
-        return in_lane[:, None, :] & ctx.exempt_follower[None, :, None]
+        return _exempt_pairs(ctx, traj)
 
     def _reconstruct(self, nodes: dict[str, list], leaf: int, info: PlanInfo) -> FloatArray:
         chain = []

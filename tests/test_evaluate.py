@@ -67,7 +67,15 @@ def test_intersection_primitives_yields_without_collision(library):
     assert r["arrived_rate"] is not None
     assert r["collision_rate"] == 0.0 and r["success_rate"] == 1.0  # time limit reached or arrived, no crash
     assert r["offroad_rate"] == 0.0
-    assert r["distance_m"] > 20.0  # approaches the stop line instead of standing at the start
+    assert r["distance_m"] > 60.0  # crosses the junction instead of waiting at the stop line all episode
+    assert r["arrived_rate"] >= 0.5  # seed 0 arrives (a left turn through dense crossing traffic)
+
+
+def test_highway_fast_seed_37_no_collision(library):
+    """Regression: closing on a slow leader with the next lane taken used to end in a rear-end crash at 9.4 s."""
+    r = evaluate("highway-fast-v0", "primitives", library, episodes=1, seed=37, progress=False)
+    assert r["collision_rate"] == 0.0 and r["success_rate"] == 1.0
+    assert r["mean_speed_mps"] > 20.0
 
 
 def test_highway_v0_short_no_collision(library):

@@ -299,3 +299,33 @@ def test_idm_planner_matches_idm_acceleration():
     acc = (traj[1, 4] - traj[0, 4]) / dt
     assert -6.0 - 1e-9 <= acc <= 6.0 + 1e-9
     assert isinstance(StraightLane, type)
+
+
+def test_closing_on_a_slow_leader_with_the_next_lane_taken_brakes_in_lane():
+    """Regression of highway-fast-v0 seed 37: a 1 s plan that does not brake must not be chosen."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    from mplib._library import bundled_library
+    from planner._world import OtherVehicle
+
+    env = gym.make("highway-fast-v0")
+    env.reset(seed=37)
+    state = WorldState.from_env(env)
+    x0, y0 = float(state.ego[0]), float(state.ego[1])
+    lane0 = state.ego_lane_index
+    side = (lane0[0], lane0[1], lane0[2] + 1) if lane0[2] == 0 else (lane0[0], lane0[1], lane0[2] - 1)
+    dy = 4.0 if side[2] > lane0[2] else -4.0
+    leader = OtherVehicle(state=np.array([x0 + 23.4, y0, 0.0, 16.7]), length=5.0, width=2.0, lane_index=lane0,
+                          target_lane_index=lane0, route=None)
+    beside = OtherVehicle(state=np.array([x0 + 6.2, y0 + dy, 0.0, 20.5]), length=5.0, width=2.0, lane_index=side,
+                          target_lane_index=side, route=None)
+    scene = dataclasses.replace(state, ego=np.array([x0, y0, 0.0, 29.2]), others=[leader, beside])
+    planner = PrimitivePlanner(bundled_library())
+    traj = planner.plan(scene)
+    # within 1 s the plan is already braking hard enough to stay behind the leader (no collision overall)
+    assert traj[10, 4] < 29.2 - 1.5
+    gap = (x0 + 23.4 + 16.7 * traj[:, 0]) - traj[:, 1]
+    assert np.all(gap > 5.0)
+    env.close()

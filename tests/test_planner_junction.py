@@ -141,3 +141,38 @@ def test_closed_gate_keeps_plans_behind_the_stop_line(toy):
     assert np.all(s_plan + 0.5 * state.ego_length <= s_entry + 0.5)
     assert traj.shape[1] == 5 and np.all(np.isfinite(traj))
     env.close()
+
+
+def test_accelerating_lane_following_plan_reaches_and_keeps_the_reference_speed():
+    from planner._search import lane_following_plan
+
+    env, state = _intersection_state()
+    path = _path(state)
+    slow = dataclasses.replace(state, ego=np.array([*state.ego[:3], 1.0]))
+    plan = lane_following_plan(slow, path, decel=0.0, horizon_s=4.0, dt=0.1, accel=2.5)
+    v = plan[:, 4]
+    np.testing.assert_allclose(plan[0, 1:3], slow.ego[:2], atol=1e-9)
+    assert v[0] == pytest.approx(1.0)
+    assert np.all(np.diff(v) <= 2.5 * 0.1 + 1e-9)  # never faster than the acceleration
+    s_plan, _ = path.project(plan[:, 1:3])
+    assert np.all(v <= np.maximum(path.speed_at(s_plan), v[0]) + 2.5 * 0.1 + 1e-6)  # capped by v_ref
+    assert v[10] == pytest.approx(min(1.0 + 2.5, float(path.speed_at(s_plan[10]))), abs=0.3)
+    # distance is the integral of speed (trapezoid), along the path
+    dist = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)])
+    np.testing.assert_allclose(s_plan - s_plan[0], dist, atol=0.5)
+    env.close()
+
+
+def test_open_gate_on_an_empty_junction_goes_at_once(toy):
+    env, state = _intersection_state()
+    empty = dataclasses.replace(state, others=[], ego=np.array([*state.ego[:3], 0.5]))
+    planner = PrimitivePlanner(toy)
+    traj = planner.plan(empty)
+    assert planner._ctx.gate is not None and planner._ctx.gate.is_open
+    assert planner._ctx.go_plan is not None
+    # whatever wins (search or go profile), it travels at least as far as the go profile less 1 m
+    d = float(np.sum(np.hypot(*np.diff(traj[:41, 1:3], axis=0).T)))
+    d_go = float(np.sum(np.hypot(*np.diff(planner._ctx.go_plan[:41, 1:3], axis=0).T)))
+    assert d >= d_go - 1.0 - 1e-9
+    assert d > 10.0  # from 0.5 m/s it actually moves off (2.5 m/s² for 4 s, capped by the turn speed)
+    env.close()
