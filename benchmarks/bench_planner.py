@@ -31,7 +31,7 @@ def main() -> int:
     from planner import PlannerConfig, PrimitivePlanner, WorldState
     from sim import TrajectoryDriver
 
-    cfg = PlannerConfig()
+    cfg = PlannerConfig.for_env(args.env)  # what `mplib evaluate` uses on that scenario
     library = bundled_library() if args.library is None else MotionPrimitiveLibrary.load(args.library)
     planner = PrimitivePlanner(library, cfg)
     driver = TrajectoryDriver(args.env)

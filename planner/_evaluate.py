@@ -217,7 +217,7 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
     progress : bool
         Show a tqdm progress bar on stderr (only when stderr is a terminal).
     config : PlannerConfig, optional
-        Planner configuration (defaults to ``PlannerConfig()``).
+        Planner configuration (defaults to ``PlannerConfig.for_env(env_id)``).
     max_episode_s : float
         Safety cap on episode length for envs without a time limit [s].
     mode : {"kinematic", "dynamic"}
@@ -246,7 +246,7 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
         raise ParameterError(f"The 'episodes' parameter of evaluate must be an int >= 1. Got {episodes!r} instead.")
     if not (isinstance(seed, int) and not isinstance(seed, bool)):
         raise ParameterError(f"The 'seed' parameter of evaluate must be an int. Got {seed!r} instead.")
-    cfg = config if config is not None else PlannerConfig()
+    cfg = config if config is not None else PlannerConfig.for_env(env_id)
     planner = make_policy(policy, library, cfg)
     render = "rgb_array" if video is not None else None
     if video is not None:

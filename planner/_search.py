@@ -777,7 +777,10 @@ class PrimitivePlanner:
                 base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
                 for T in durs.tolist():
                     heads = np.clip(np.concatenate([base_h, targets[T]]), prim.goal_min[0], prim.goal_max[0])
-                    speeds = np.clip(np.maximum(np.append(base_s, v_ref[T]), -v), prim.goal_min[1], prim.goal_max[1])
+                    speeds = np.maximum(np.append(base_s, v_ref[T]), -v)
+                    if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
+                        speeds = np.minimum(speeds, max(v_ref[T], 0.0))
+                    speeds = np.clip(speeds, prim.goal_min[1], prim.goal_max[1])
                     gh, gs = np.meshgrid(heads, speeds, indexing="ij")
                     block = np.empty((gh.size, 6))
                     block[:, 0] = pi

@@ -59,6 +59,16 @@ def test_config_rejects_bad_values(kwargs):
         PlannerConfig(**kwargs)
 
 
+def test_config_for_env_presets():
+    """The highways have their own preset; every other scenario gets the defaults."""
+    fast = PlannerConfig.for_env("highway-fast-v0")
+    assert fast.cap_speed_goals and fast.w_prior == 0.0 and fast.max_primitives == 5
+    assert fast.w_progress == 3.0 and fast.w_speed == 0.6
+    assert PlannerConfig.for_env("highway-v0") == fast
+    for env_id in ("merge-v0", "roundabout-v0", "intersection-v0"):
+        assert PlannerConfig.for_env(env_id) == PlannerConfig()
+
+
 # --- lane geometry -------------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0", "roundabout-v0", "intersection-v0"])
 def test_vectorised_lane_geometry_matches_highway_env(env_id):
