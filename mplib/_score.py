@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from mplib._dmp import DMPBatch, dmp_rollout, to_kinematic
 from mplib._library import MotionPrimitiveLibrary
 from mplib._logs import Track
-from mplib._segment import TrackSegmentation, segment_with_library
+from mplib._segment import TrackSegmentation, segment_and_log_likelihood
 
 __all__ = ["score_library", "reconstruct_segments"]
 
@@ -98,19 +98,9 @@ def score_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track],
         ``n_segments``, ``d_pos_m``, ``d_pos_p95_m``, ``d_vel_mps``, the same three for the shape-free
         reference (``*_shapefree*``), ``loglik_per_point`` and ``n1``/``n2`` totals.
     """
-    from mplib._segment import _decode, _model_from_library, _resolve_cuts, candidate_statistics
-
-    seg_cfg = library.provenance.get("segmentation", {})
+    library_segmentations, log_z = segment_and_log_likelihood(library, tracks)
     if segmentations is None:
-        segmentations = segment_with_library(library, tracks)
-    # log-likelihood under the library
-    from mplib._cuts import CutConfig
-
-    cut_cfg = CutConfig(**seg_cfg["cuts"]) if "cuts" in seg_cfg else CutConfig()
-    span = int(seg_cfg.get("max_span", 8))
-    cuts = _resolve_cuts(tracks, None, cut_cfg)
-    cand = candidate_statistics(tracks, cuts, span, library.config)
-    _, log_z, _ = _decode(tracks, cuts, cand, _model_from_library(library), float(seg_cfg.get("p_c", 0.5)), span)
+        segmentations = library_segmentations
     n_points = sum(t.n for t in tracks)
 
     def metrics(pairs: list[tuple[NDArray[np.float64], NDArray[np.float64]]]) -> tuple[float, float, float]:

@@ -812,6 +812,13 @@ def segment_with_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track
     p_c, max_span : optional
         Override the library's segmentation parameters.
     """
+    return segment_and_log_likelihood(library, tracks, candidate_cuts, p_c=p_c, max_span=max_span)[0]
+
+
+def segment_and_log_likelihood(library: MotionPrimitiveLibrary, tracks: Sequence[Track],
+                               candidate_cuts: Sequence[Any] | None = None, *, p_c: float | None = None,
+                               max_span: int | None = None) -> tuple[list[TrackSegmentation], FloatArray]:
+    """Like :func:`segment_with_library`, also returning each track's log-likelihood log Z, shape (n_tracks,)."""
     _check_tracks(tracks)
     seg = library.provenance.get("segmentation", {})
     defaults = SegmenterConfig()
@@ -820,8 +827,8 @@ def segment_with_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track
     span = int(max_span if max_span is not None else seg.get("max_span", defaults.max_span))
     cuts = _resolve_cuts(tracks, candidate_cuts, cut_cfg)
     cand = candidate_statistics(tracks, cuts, span, library.config)
-    segs, _, _ = _decode(tracks, cuts, cand, _model_from_library(library), pc, span)
-    return segs
+    segs, log_z, _ = _decode(tracks, cuts, cand, _model_from_library(library), pc, span)
+    return segs, log_z
 
 
 def initial_library(tracks: Sequence[Track] | None = None, *, n_primitives: int = 8, seed: int | None = 0,

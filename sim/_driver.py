@@ -95,6 +95,25 @@ class FollowResult:
     rewards: list[float] = field(default_factory=list)
 
 
+def install_ego(env: Any, old: Any, new: Any) -> None:
+    """Put ``new`` in the place of the ego ``old`` in ``env.road.vehicles`` and ``env.controlled_vehicles``.
+
+    Parameters
+    ----------
+    env : highway_env AbstractEnv
+        The unwrapped env.
+    old, new : Vehicle
+        The current ego and its replacement (``new`` goes first in the road if ``old`` is not on it).
+    """
+    vehicles = env.road.vehicles
+    index = next((i for i, v in enumerate(vehicles) if v is old), None)
+    if index is None:
+        vehicles.insert(0, new)
+    else:
+        vehicles[index] = new
+    env.controlled_vehicles = [new, *env.controlled_vehicles[1:]]
+
+
 class TrajectoryDriver:
     """Closed-loop runner of one highway-env environment with a trajectory-following ego.
 
@@ -236,13 +255,7 @@ class TrajectoryDriver:
         ego = TrajectoryVehicle.from_vehicle(
             old, mode=self.mode, controller=self.controller, beyond_end=self.beyond_end, clock=0.0
         )
-        vehicles = env.road.vehicles
-        index = next((i for i, v in enumerate(vehicles) if v is old), None)
-        if index is None:
-            vehicles.insert(0, ego)
-        else:
-            vehicles[index] = ego
-        env.controlled_vehicles = [ego, *env.controlled_vehicles[1:]]
+        install_ego(env, old, ego)
         env.time = 0
         env.steps = 0
         if getattr(env, "viewer", None) is not None:

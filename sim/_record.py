@@ -230,19 +230,15 @@ def _record_one(env: Any, env_id: str, seed: int, k: int, duration_s: float | No
     env.reset(seed=seed + k)
     base = env.unwrapped
     if ego == "idm":
+        from sim._driver import install_ego
+
         old = base.vehicle
         new = idm_class.create_from(old)
         route = getattr(old, "route", None)
         if route:
             new.route = list(route)
         new.color = getattr(old, "color", None)
-        vehicles = base.road.vehicles
-        idx = next((i for i, v in enumerate(vehicles) if v is old), None)
-        if idx is None:
-            vehicles.insert(0, new)
-        else:
-            vehicles[idx] = new
-        base.controlled_vehicles = [new, *base.controlled_vehicles[1:]]
+        install_ego(base, old, new)
     sim_hz = int(base.config["simulation_frequency"])
     dt = 1.0 / sim_hz
     limit = float(base.config.get("duration", 40.0) if duration_s is None else duration_s)
