@@ -21,10 +21,19 @@ from typing import Any
 
 import numpy as np
 
-from mplib import _dmp
-from mplib._cuts import initial_cuts, segment_bounds, segment_coordinates
-from mplib._dmp import DMPConfig, dmp_fit, dmp_rollout, dmp_rollout_each
-from mplib._logs import bundled_log_paths, load_logs
+from mplib import (
+    DMPBatch,
+    DMPConfig,
+    bundled_log_paths,
+    dmp_caches,
+    dmp_fit,
+    dmp_rollout,
+    dmp_rollout_each,
+    initial_cuts,
+    load_logs,
+    segment_bounds,
+    segment_coordinates,
+)
 
 
 def real_segments(min_samples: int) -> tuple[list[np.ndarray], float, dict[str, Any]]:
@@ -73,11 +82,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     # ours: the universal response tables are built once per configuration (timed apart); the per-length
     # designs are cleared before every timed fit, so the fit timing is a cold call
     t0 = time.perf_counter()
-    _dmp._tables(_dmp._table_key(cfg))
+    dmp_caches(cfg)
     tables_s = time.perf_counter() - t0
 
-    def fit_cold(c: DMPConfig = cfg) -> _dmp.DMPBatch:
-        _dmp._lstsq_design.cache_clear()
+    def fit_cold(c: DMPConfig = cfg) -> DMPBatch:
+        dmp_caches(c, clear_fit=True)
         return dmp_fit(segs, dt, c)
 
     fit_s, batch = best_of(fit_cold, args.repeats)

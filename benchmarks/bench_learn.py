@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from mplib._logs import Track, load_logs, make_track, write_log
+from mplib import Track, load_logs, make_track, write_log
 
 PAPER_HOURS = 81.0  # [h] driving data of Wang et al. (ITSC 2018)
 TARGET_SECONDS_1X = 10.0  # [s] bundled data, this 2-core machine
@@ -162,8 +162,7 @@ def profile_memory(tracks: Sequence[Track], primitives: int, seed: int) -> dict[
     """Peak traced memory per learning stage (in-process, tracemalloc) and the EM-resident arrays."""
     import tracemalloc
 
-    from mplib import _segment
-    from mplib._cli_learn import learn
+    from mplib import _segment, learn
 
     stages = ("candidate_statistics", "_initial_model", "_e_step", "_m_step", "_decode", "_library_from_model")
     peaks: dict[str, float] = {}

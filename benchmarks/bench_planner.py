@@ -27,7 +27,7 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
-    from mplib._library import MotionPrimitiveLibrary, bundled_library
+    from mplib import MotionPrimitiveLibrary, bundled_library
     from planner import PlannerConfig, PrimitivePlanner, WorldState
     from sim import TrajectoryDriver
 

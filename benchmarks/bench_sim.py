@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
-    from mplib._library import toy_library
+    from mplib import toy_library
 
     library = toy_library()
     config: dict[str, Any] = {"duration": args.seconds + 1.0}

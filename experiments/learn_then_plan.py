@@ -3,7 +3,7 @@
 The project's main pipeline in one command:
 
 1. learn 16 primitives from the bundled NGSIM + comma2k19 logs by probabilistic segmentation
-   (:func:`mplib._cli_learn.learn`, method ``probs``) and save them as ``library.json``;
+   (:func:`mplib.learn`, method ``probs``) and save them as ``library.json``;
 2. evaluate the ``primitives`` planner (:class:`planner.PrimitivePlanner` with that library) against the
    ``idm`` (highway-env's IDM/MOBIL driving the ego) and ``idle`` (constant speed in lane) baselines on each
    scenario with :func:`planner.evaluate` (seeded episodes: episode k uses seed ``--seed + k``);
@@ -90,8 +90,7 @@ def episode_plan(args: argparse.Namespace) -> dict[str, dict[str, float | int]]:
 
 def learn_library(out: Path, seed: int) -> tuple[Any, dict[str, Any]]:
     """Learn the library from the bundled logs and save it to ``out/library.json``."""
-    from mplib._cli_learn import learn
-    from mplib._logs import load_logs
+    from mplib import learn, load_logs
 
     t0 = time.perf_counter()
     tracks, report = load_logs()
@@ -105,8 +104,8 @@ def learn_library(out: Path, seed: int) -> tuple[Any, dict[str, Any]]:
 def _run_one(job: dict[str, Any]) -> dict[str, Any]:
     """Worker: one env × policy evaluation (loads the saved library; returns the summary with samples)."""
     warnings.filterwarnings("ignore")
-    from mplib._library import MotionPrimitiveLibrary
-    from planner import evaluate
+    from mplib import MotionPrimitiveLibrary
+    from sim import evaluate
 
     lib = MotionPrimitiveLibrary.load(job["library"]) if job["policy"] == "primitives" else None
     t0 = time.perf_counter()
@@ -211,7 +210,7 @@ def plot_comfort(results: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from planner._evaluate import human_samples
+    from sim import human_samples
 
     human = human_samples()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))

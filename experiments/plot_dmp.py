@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from mplib._cli_plot import plot_fig2
+from mplib import plot_fig2
 
 
 def main(argv: list[str] | None = None) -> int:

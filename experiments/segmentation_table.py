@@ -1,7 +1,7 @@
 """Table 1 and Fig. 3 of Wang et al. (ITSC 2018) on the bundled real data, and a held-out generalisation test.
 
 Table 1 counts cut points per driving type: ``n1`` initial cut points (robust zero crossings of Δθ,
-:func:`mplib._cuts.initial_cuts`) and ``n2`` active cut points d* after segmentation, for the probabilistic
+:func:`mplib.initial_cuts`) and ``n2`` active cut points d* after segmentation, for the probabilistic
 segmentation (``Probs``, :class:`mplib.ProbabilisticSegmenter`) and the per-point EM-GMM baseline
 (:class:`mplib.EMGMMSegmenter`, cut wherever the point label changes), both learned on all bundled tracks with
 the same number of primitives / components and the same seed.
@@ -15,7 +15,7 @@ a right Lankershim turn), the x-y path coloured by primitive with cut markers, a
 initial cuts (thin grey) and the active cuts d* (thick), Probs and EM-GMM side by side.
 
 The generalisation check learns both methods on a seeded, location-stratified (1 − test_fraction) share of the
-tracks (:func:`mplib._cli_learn.split_tracks`) and scores each library on the held-out rest
+tracks (:func:`mplib.split_tracks`) and scores each library on the held-out rest
 (:func:`mplib.score_library`: every segment reconstructed by its most likely primitive retargeted to the
 segment's own start, goal and duration; Eq. 19-20 deviations against the shape-free point attractor).
 
@@ -41,12 +41,20 @@ from typing import Any
 
 import numpy as np
 
-from mplib._cli_learn import learn, split_tracks
-from mplib._cuts import CutConfig, initial_cuts, smooth_heading_rate
-from mplib._logs import Track, load_logs
-from mplib._score import score_library
-from mplib._segment import SegmenterConfig, TrackSegmentation, segment_with_library
-from mplib.errors import DataError
+from mplib import (
+    CutConfig,
+    DataError,
+    SegmenterConfig,
+    Track,
+    TrackSegmentation,
+    initial_cuts,
+    learn,
+    load_logs,
+    score_library,
+    segment_with_library,
+    smooth_heading_rate,
+    split_tracks,
+)
 
 TURN_MIN_RAD = math.radians(45.0)  # [rad] a type-1 track turns by at least this much overall
 TYPE1 = "Type 1: low speed with sharp turns"
@@ -82,7 +90,7 @@ def quick_subset(tracks: Sequence[Track], n: int, seed: int | None) -> list[Trac
 
     The rest is a location-proportional random draw, so both types and the held-out split stay populated.
     """
-    from mplib._cli_plot import find_fig2_segments
+    from mplib import find_fig2_segments
 
     try:  # the lane change of Fig. 2 is one of the Fig.-3 tracks
         lane = find_fig2_segments(list(tracks))["lane_change"]["track"]
@@ -182,7 +190,7 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
 # ------------------------------------------------------------------------------------------------ Fig. 3
 def representative_tracks(tracks: Sequence[Track]) -> list[tuple[str, str, Track]]:
     """(file stem, title, track) of the Fig.-3 tracks present in ``tracks``."""
-    from mplib._cli_plot import find_fig2_segments
+    from mplib import find_fig2_segments
 
     out: list[tuple[str, str, Track]] = []
     comma = [t for t in tracks if t.location.startswith("comma2k19")]

@@ -11,16 +11,16 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from mplib._learn import learn, split_tracks
 from mplib._library import MotionPrimitiveLibrary, _json_default
 from mplib._logs import LoadReport, Track, load_logs
 from mplib.errors import ParameterError
 
-__all__ = ["register", "learn", "split_tracks"]
+__all__ = ["register"]
 
 
 def _add_log_args(p: argparse.ArgumentParser) -> None:
@@ -67,86 +67,6 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
         sys.stdout.write(json.dumps(payload, default=_json_default) + "\n")
     else:
         sys.stdout.write(text.rstrip() + "\n")
-
-
-def split_tracks(tracks: Sequence[Track], test_fraction: float, seed: int | None
-                 ) -> tuple[list[Track], list[Track]]:
-    """Split tracks into train and held-out sets (seeded; stratified by location).
-
-    Parameters
-    ----------
-    tracks : sequence of Track
-    test_fraction : float
-        Share of each location's tracks held out, in [0, 1).
-    seed : int or None
-    """
-    if not 0.0 <= test_fraction < 1.0:
-        raise ParameterError(f"The test fraction must be in [0, 1). Got {test_fraction!r} instead.")
-    rng = np.random.default_rng(seed)
-    train: list[Track] = []
-    test: list[Track] = []
-    by_loc: dict[str, list[Track]] = {}
-    for t in tracks:
-        by_loc.setdefault(t.location, []).append(t)
-    for loc in sorted(by_loc):
-        group = by_loc[loc]
-        order = rng.permutation(len(group))
-        n_test = int(round(test_fraction * len(group)))
-        if len(group) == 1:
-            n_test = 0
-        held = set(order[:n_test].tolist())
-        for i, t in enumerate(group):
-            (test if i in held else train).append(t)
-    return train, test
-
-
-def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int | None = 16,
-          seed: int | None = 0, p_c: float | None = None, max_span: int | None = None, progress: bool = False,
-          provenance: dict[str, Any] | None = None) -> tuple[MotionPrimitiveLibrary, Any]:
-    """Learn a library from tracks.
-
-    Parameters
-    ----------
-    tracks : sequence of Track
-    method : {"probs", "emgmm"}
-        Probabilistic segmentation (EM over cut points) or the EM-GMM baseline.
-    n_primitives : int or None
-        Library size; ``None`` chooses it by BIC (``probs`` only).
-    seed : int or None
-    p_c, max_span : optional
-        Segmentation parameters (``probs``).
-    progress : bool
-        Progress bar over EM iterations.
-
-    Returns
-    -------
-    (MotionPrimitiveLibrary, segmenter)
-        The library and the fitted segmenter (its ``segmentations_`` hold the training segmentation).
-    """
-    import dataclasses
-
-    from mplib import __version__
-    from mplib._emgmm import EMGMMSegmenter
-    from mplib._segment import ProbabilisticSegmenter, SegmenterConfig
-
-    prov = {"mplib_version": __version__}
-    prov.update(provenance or {})
-    if method == "probs":
-        cfg = SegmenterConfig(n_primitives=n_primitives)
-        changes: dict[str, Any] = {}
-        if p_c is not None:
-            changes["p_c"] = p_c
-        if max_span is not None:
-            changes["max_span"] = max_span
-        cfg = dataclasses.replace(cfg, **changes)
-        seg: Any = ProbabilisticSegmenter(cfg, seed=seed, progress=progress).fit(tracks, provenance=prov)
-    elif method == "emgmm":
-        if n_primitives is None:
-            raise ParameterError("--method emgmm needs a number of primitives (not 'auto').")
-        seg = EMGMMSegmenter(n_primitives, seed=seed).fit(tracks, provenance=prov)
-    else:
-        raise ParameterError(f"The method must be 'probs' or 'emgmm'. Got {method!r} instead.")
-    return seg.library_, seg
 
 
 # ------------------------------------------------------------------------------------------------ commands
@@ -257,8 +177,47 @@ def _cmd_library_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_split(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mplib._logs import write_log
+
+    tracks, report = _load(args)
+    train, held = split_tracks(tracks, args.holdout, args.seed)
+    out = Path(args.output)
+    paths = {"train": out / "train.csv", "held_out": out / "held_out.csv"}
+    write_log(paths["train"], train)
+    write_log(paths["held_out"], held)
+    payload = {"train": str(paths["train"]), "held_out": str(paths["held_out"]), "n_train": len(train),
+               "n_held_out": len(held), "holdout": args.holdout, "seed": args.seed, "load": report.to_dict()}
+    _emit(args, payload, f"split {len(tracks)} tracks (stratified by location, seed {args.seed}): "
+                         f"{len(train)} -> {paths['train']}, {len(held)} -> {paths['held_out']}")
+    return 0
+
+
+def _fraction_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {value}")
+    return value
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``learn``, ``segment``, ``score`` and ``library`` to the CLI."""
+    """Add ``learn``, ``segment``, ``score``, ``split`` and ``library`` to the CLI."""
+    p = sub.add_parser("split", help="split logs into train and held-out logs",
+                       description="Split the tracks of logs (bundled data when no LOG) into DIR/train.csv and "
+                                   "DIR/held_out.csv, seeded and stratified by location. The tracks are written "
+                                   "as loaded: resampled to a uniform step, headings held while stopped.")
+    _add_log_args(p)
+    p.add_argument("--holdout", type=_fraction_arg, default=0.25, metavar="F",
+                   help="share of each location's tracks held out, in [0, 1) [default: 0.25]")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the split [default: 0]")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=_cmd_split)
+
     p = sub.add_parser("learn", help="learn a motion-primitive library from logs",
                        description="Learn a library of motion primitives (probabilistic segmentation, or the "
                                    "EM-GMM baseline) from logs; bundled data when no LOG.")

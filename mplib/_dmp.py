@@ -86,8 +86,8 @@ __all__ = [
     "basis_functions",
     "estimate_yd0",
     "retarget",
-    "to_kinematic",
     "deviations",
+    "dmp_caches",
 ]
 
 _S_MAX = 4.0  # end of the tabulated normalised time [-]
@@ -435,6 +435,17 @@ def _table_key(config: DMPConfig) -> DMPConfig:
     # the tables depend on the dynamics and basis only; share them across eta_min / fit_method / ridge
     return DMPConfig(n_basis=config.n_basis, alpha_y=config.alpha_y, beta_y=config.beta_y,
                      alpha_z=config.alpha_z)
+
+
+def dmp_caches(config: DMPConfig, *, clear_fit: bool = False) -> None:
+    """Build the universal response tables of ``config`` now, and optionally drop the cached fit designs.
+
+    The tables are built once per configuration on first use (a few hundred ms); benchmarks call this to time
+    them apart, and ``clear_fit=True`` makes the next :func:`dmp_fit` a cold call.
+    """
+    _tables(_table_key(config))
+    if clear_fit:
+        _lstsq_design.cache_clear()
 
 
 def forcing_scale(goal: ArrayLike, y0: ArrayLike, config: DMPConfig = DMPConfig()) -> FloatArray:
@@ -809,52 +820,6 @@ def dmp_integrate(batch: DMPBatch, dt: float, config: DMPConfig = DMPConfig(), n
 
 # ----------------------------------------------------------------------------------------------------------
 # kinematics and deviations
-
-
-def to_kinematic(y: ArrayLike, dt: float, x0: ArrayLike, y0: ArrayLike, theta0: ArrayLike,
-                 v0: ArrayLike) -> FloatArray:
-    """Turn primitive coordinates into a kinematic trajectory.
-
-    Parameters
-    ----------
-    y : array_like of shape (..., n, 2)
-        ``[Δθ_m, Δv_m]`` [rad, m/s] relative to the start.
-    dt : float
-        Sample step [s].
-    x0, y0 : array_like of shape (...) or scalar
-        Start position [m].
-    theta0 : array_like of shape (...) or scalar
-        Start heading, counter-clockwise from +x [rad].
-    v0 : array_like of shape (...) or scalar
-        Start speed [m/s].
-
-    Returns
-    -------
-    ndarray of shape (..., n, 5)
-        Columns ``[t [s], x [m], y [m], theta [rad], v [m/s]]``: ``theta = theta0 + Δθ_m``,
-        ``v = max(v0 + Δv_m, 0)``, x and y integrated from v and theta by the trapezoid rule.
-    """
-    yy = np.asarray(y, dtype=np.float64)
-    if yy.ndim < 2 or yy.shape[-1] != 2:
-        raise ParameterError(
-            f"The 'y' parameter of to_kinematic must have shape (..., n, 2). Got {yy.shape}.")
-    lead = yy.shape[:-2]
-    n = yy.shape[-2]
-
-    def bc(v: ArrayLike) -> FloatArray:
-        return np.broadcast_to(np.asarray(v, dtype=np.float64), lead)[..., None]
-
-    theta = bc(theta0) + yy[..., 0]
-    v = np.maximum(bc(v0) + yy[..., 1], 0.0)
-    out = np.empty((*lead, n, 5))
-    out[..., 0] = np.arange(n) * float(dt)
-    for col, comp, start in ((1, v * np.cos(theta), x0), (2, v * np.sin(theta), y0)):
-        inc = 0.5 * float(dt) * (comp[..., 1:] + comp[..., :-1])
-        out[..., 0:1, col] = bc(start)
-        out[..., 1:, col] = bc(start) + np.cumsum(inc, axis=-1)
-    out[..., 3] = theta
-    out[..., 4] = v
-    return out
 
 
 def deviations(y_demo: ArrayLike, y_learned: ArrayLike, dt: float) -> dict[str, FloatArray]:

@@ -17,7 +17,6 @@ File format (``*.json``, human-readable, versioned)::
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -32,8 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from mplib._dmp import DMPBatch, DMPConfig, dmp_rollout, forcing_scale
 from mplib.errors import LibraryFileError, ParameterError
 
-__all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "toy_library", "bundled_library",
-           "FORMAT_VERSION"]
+__all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "libraries_close", "FORMAT_VERSION"]
 
 FORMAT_NAME = "mplib-library"
 FORMAT_VERSION = 1
@@ -400,28 +398,28 @@ def mean_heading_peak(library_config: DMPConfig, weights: NDArray[np.float64], n
     return float(heading[np.argmax(np.abs(heading))])
 
 
-@functools.lru_cache(maxsize=4)
-def toy_library(seed: int = 0, n_primitives: int = 8) -> MotionPrimitiveLibrary:
-    """Learn a small deterministic library from the bundled data without EM (for tests and examples).
+def libraries_close(a: MotionPrimitiveLibrary, b: MotionPrimitiveLibrary, *, rtol: float = 1e-6,
+                    atol: float = 1e-9) -> bool:
+    """Whether two libraries hold the same model within floating-point tolerance.
 
-    Segments come from the initial cut points of the bundled logs; primitives are k-means clusters of their
-    DMP parameters (the initialisation of :func:`mplib.learn_library`).
+    Compares the DMP configuration, the sample step, the mixture weights and every numeric field of every
+    primitive (not the provenance, which records run times and paths).
+
+    Parameters
+    ----------
+    a, b : MotionPrimitiveLibrary
+    rtol, atol : float
+        Relative and absolute tolerance of :func:`numpy.allclose`.
     """
-    from mplib._segment import initial_library
-
-    return initial_library(n_primitives=n_primitives, seed=seed)
-
-
-@functools.lru_cache(maxsize=2)
-def bundled_library(seed: int = 0, n_primitives: int = 16) -> MotionPrimitiveLibrary:
-    """Learn the default library from the bundled logs by probabilistic segmentation (a few seconds).
-
-    This is what ``mplib learn`` writes with its defaults; the planner and ``mplib evaluate`` use it when no
-    library file is given. Cached per process.
-    """
-    from mplib._logs import load_logs
-    from mplib._segment import ProbabilisticSegmenter, SegmenterConfig
-
-    tracks, report = load_logs()
-    seg = ProbabilisticSegmenter(SegmenterConfig(n_primitives=n_primitives), seed=seed)
-    return seg.fit(tracks, provenance={"data": report.files}).library_
+    if a.config != b.config or len(a) != len(b) or not math.isclose(a.dt, b.dt, rel_tol=rtol, abs_tol=atol):
+        return False
+    if not np.allclose(a.prior, b.prior, rtol=rtol, atol=atol):
+        return False
+    for pa, pb in zip(a.primitives, b.primitives, strict=True):
+        for f in dataclasses.fields(pa):
+            va, vb = getattr(pa, f.name), getattr(pb, f.name)
+            if isinstance(va, str):
+                continue
+            if not np.allclose(np.asarray(va, dtype=float), np.asarray(vb, dtype=float), rtol=rtol, atol=atol):
+                return False
+    return True

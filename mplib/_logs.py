@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mplib._conventions import wrap_angle
 from mplib.errors import DataError, ParameterError
 
 __all__ = [
@@ -375,18 +376,10 @@ def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows
 # --------------------------------------------------------------------------- tracks
 
 
-def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Wrap angles outside [-π, π] into [-π, π); leave the others bit-exact."""
-    out = np.asarray(a, dtype=np.float64).copy()
-    outside = np.abs(out) > _PI
-    out[outside] = (out[outside] + _PI) % (2.0 * _PI) - _PI
-    return out
-
-
 def _hold_and_unwrap(heading: NDArray[np.float64], speed: NDArray[np.float64],
                      stop_speed: float) -> NDArray[np.float64]:
     """Hold the heading while stopped (before unwrapping, so noise cannot add turns)."""
-    h = _wrap(heading)
+    h = wrap_angle(heading)
     moving = speed >= stop_speed
     if not moving.all():
         if moving.any():
@@ -667,7 +660,7 @@ def write_log(path: str | PathLike[str], tracks: Sequence[Track]) -> None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(COLUMNS)
     for tr in tracks:
-        h = _wrap(tr.heading)
+        h = wrap_angle(tr.heading)
         cols = [a.tolist() for a in (tr.t, tr.x, tr.y, h, tr.speed)]
         w.writerows([tr.location, tr.scenario, tr.track_id, *map(repr, r)] for r in zip(*cols, strict=True))
     data = buf.getvalue().encode("utf-8")

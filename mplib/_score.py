@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mplib._dmp import DMPBatch, dmp_rollout, to_kinematic
+from mplib._conventions import to_kinematic
+from mplib._dmp import DMPBatch, dmp_rollout
 from mplib._library import MotionPrimitiveLibrary
 from mplib._logs import Track
 from mplib._segment import TrackSegmentation, segment_and_log_likelihood

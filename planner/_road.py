@@ -23,6 +23,8 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
+from mplib import wrap_angle
+
 __all__ = [
     "lane_local",
     "lane_position",
@@ -30,27 +32,10 @@ __all__ = [
     "ReferencePath",
     "reference_path",
     "nearby_lanes",
-    "wrap_to_pi",
 ]
 
 LaneIndex = tuple[str, str, int]
 FloatArray = NDArray[np.float64]
-
-
-def wrap_to_pi(angle: FloatArray | float) -> FloatArray:
-    """Wrap angles to ``[-π, π)``.
-
-    Parameters
-    ----------
-    angle : ndarray of any shape or float
-        Angles [rad].
-
-    Returns
-    -------
-    ndarray of the same shape
-        Wrapped angles [rad].
-    """
-    return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
 
 
 def lane_local(lane: AbstractLane, points: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -80,7 +65,7 @@ def lane_local(lane: AbstractLane, points: FloatArray) -> tuple[FloatArray, Floa
     if isinstance(lane, CircularLane):
         d = p - lane.center
         phi = np.arctan2(d[..., 1], d[..., 0])
-        phi = lane.start_phase + wrap_to_pi(phi - lane.start_phase)
+        phi = lane.start_phase + wrap_angle(phi - lane.start_phase)
         rad = np.hypot(d[..., 0], d[..., 1])
         return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (lane.radius - rad)
     flat = p.reshape(-1, 2)
@@ -356,7 +341,7 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
             break
         nxt = _next_lane(network, index, route_left, lane.position(end, 0.0))
         if nxt is not None:
-            turn = wrap_to_pi(lane_heading(network.get_lane(nxt), np.array(0.0)) - lane.heading_at(end))
+            turn = wrap_angle(lane_heading(network.get_lane(nxt), np.array(0.0)) - lane.heading_at(end))
             if abs(float(turn)) > np.pi / 2:  # a U-turn onto the opposite carriageway is not a continuation
                 nxt = None
         if nxt is None:

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from mplib._dmp import to_kinematic
+from mplib import to_kinematic, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import interaction_terms, kinematic_terms
 from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
@@ -56,7 +56,6 @@ from planner._road import (
     lane_position,
     nearby_lanes,
     reference_path,
-    wrap_to_pi,
 )
 from planner._rollout import RolloutCache
 from planner._world import WorldState
@@ -599,7 +598,7 @@ class PrimitivePlanner:
             width = float(lane.width_at(0.0))  # type: ignore[attr-defined]
             inside = (s >= -lane.VEHICLE_LENGTH) & (s < length + lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
             on_road[sel] |= inside & (np.abs(r) <= width / 2 + margin)
-            herr = wrap_to_pi(theta[sel] - lane_heading(lane, np.clip(s, 0.0, length)))
+            herr = wrap_angle(theta[sel] - lane_heading(lane, np.clip(s, 0.0, length)))
             score = np.where(inside, np.abs(r) + 5.0 * np.abs(herr), np.inf)
             better = score < best[sel]
             upd = sel[better]
@@ -725,7 +724,7 @@ class PrimitivePlanner:
         th = float(nodes["th"][pi])
         xy = np.array([nodes["x"][pi], nodes["y"][pi]])
         s_end = float(nodes["s"][pi]) + v * durs
-        out = [wrap_to_pi(ctx.path.heading_at(s_end) - th)]
+        out = [wrap_angle(ctx.path.heading_at(s_end) - th)]
         lane_j = nodes["lane"][pi]
         if lane_j >= 0:
             index = ctx.lanes[lane_j][0]
@@ -737,7 +736,7 @@ class PrimitivePlanner:
                 lane = ctx.state.road.network.get_lane(li)
                 s_l = float(lane_local(lane, xy)[0])
                 s_q = s_l + v * durs
-                h_l = wrap_to_pi(lane_heading(lane, s_q) - th)
+                h_l = wrap_angle(lane_heading(lane, s_q) - th)
                 centre = lane_position(lane, s_q, 0.0)  # (D, 2)
                 dy = (centre - xy) @ normal
                 out.append(h_l)
@@ -761,7 +760,7 @@ class PrimitivePlanner:
             # applicability: the prior at this speed, and whether the primitive's heading range can follow
             # the road over its typical duration (a left-turn primitive in a left curve)
             s_mid = float(nodes["s"][pi]) + v * self._dur_mid
-            need = wrap_to_pi(ctx.path.heading_at(s_mid) - float(nodes["th"][pi]))
+            need = wrap_angle(ctx.path.heading_at(s_mid) - float(nodes["th"][pi]))
             outside = np.maximum(self._hmin - need, 0.0) + np.maximum(need - self._hmax, 0.0)
             order = np.argsort(-(logp - 50.0 * outside), kind="stable")[:n_prim]
             remaining = cfg.horizon_s - float(nodes["k"][pi]) * cfg.dt

@@ -1,4 +1,6 @@
-"""``mplib record``: simulate highway-env episodes and write every vehicle's track as a log.
+"""``mplib record`` and ``mplib evaluate``: the simulator's side of the command line.
+
+``mplib record`` simulates highway-env episodes and writes every vehicle's track as a log.
 
 The log uses the project's CSV schema (``location`` = env id, ``scenario`` =
 ``seed{S}_ep{k}``, ``track_id`` = vehicle index), so ``mplib inspect`` and the learner read it
@@ -13,8 +15,41 @@ import sys
 from typing import Any
 
 from mplib.errors import ParameterError
+from sim._scenarios import ENVS, POLICIES
 
-__all__ = ["register", "run_record"]
+__all__ = ["register", "run_evaluate", "run_record"]
+
+_SHOWN = ("collision_rate", "offroad_rate", "success_rate", "arrived_rate", "mean_speed_mps", "distance_m",
+          "lane_changes", "plan_ms_p50", "plan_ms_p99", "jerk_p95", "lat_acc_p95", "min_ttc_s_p5",
+          "human_likeness")
+
+
+def _load_library(path: str | None, policy: str) -> Any:
+    if policy != "primitives":
+        return None
+    from mplib import MotionPrimitiveLibrary, bundled_library
+
+    return bundled_library() if path is None else MotionPrimitiveLibrary.load(path)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Entry point of ``mplib evaluate``; returns the exit code."""
+    if args.episodes < 1:
+        raise ParameterError(f"--episodes must be an int >= 1. Got {args.episodes} instead.")
+    from sim._evaluate import evaluate
+
+    library = _load_library(args.library, args.policy)
+    result = evaluate(args.env, args.policy, library, episodes=args.episodes, seed=args.seed, video=args.video,
+                      progress=not args.quiet)
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+        return 0
+    print(f"{result['env']}  policy={result['policy']}  episodes={result['episodes']}  seed={result['seed']}")
+    for key in _SHOWN:
+        value = result[key]
+        text = "n/a" if value is None else (f"{value:.3f}" if isinstance(value, float) else str(value))
+        print(f"  {key:16s} {text}")
+    return 0
 
 
 def run_record(args: argparse.Namespace) -> int:
@@ -39,8 +74,27 @@ def run_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register_evaluate(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "evaluate", help="closed-loop evaluation of a policy in highway-env",
+        description="Drive seeded highway-env episodes with a policy and report safety, progress, comfort, "
+                    "planning time and human-likeness.")
+    p.add_argument("--env", required=True, choices=ENVS, metavar="ENV", help=f"scenario, one of {', '.join(ENVS)}")
+    p.add_argument("--policy", required=True, choices=POLICIES, metavar="POLICY",
+                   help=f"one of {', '.join(POLICIES)}")
+    p.add_argument("--library", default=None, metavar="LIB",
+                   help="saved primitive library (default: 16 primitives learned from the bundled logs, ~4 s)")
+    p.add_argument("--episodes", "-n", type=int, default=10, metavar="N", help="number of episodes (default: 10)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="first seed; episode k uses S+k (default: 0)")
+    p.add_argument("--video", default=None, metavar="PATH", help="write the first episode as .gif or .mp4")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_evaluate)
+
+
 def register(subparsers: Any) -> None:
-    """Add the ``record`` subcommand to the ``mplib`` parser."""
+    """Add ``record`` and ``evaluate`` to the ``mplib`` parser."""
+    _register_evaluate(subparsers)
     p = subparsers.add_parser(
         "record", help="record highway-env episodes as a vehicle log",
         description="Simulate highway-env episodes (IDM/MOBIL traffic; the ego drives like the traffic unless "

@@ -33,6 +33,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from numpy.typing import ArrayLike, NDArray
 
 from mplib.errors import ParameterError
+from sim._scenarios import ENVS
 from sim._vehicle import (
     BEYOND_END,
     MODES,
@@ -45,14 +46,8 @@ from sim._vehicle import (
 
 __all__ = ["FollowResult", "TrajectoryDriver", "lane_following_trajectory", "SUPPORTED_ENVS"]
 
-#: highway-env ids this package is tested on (others built on AbstractEnv usually work too).
-SUPPORTED_ENVS: tuple[str, ...] = (
-    "highway-v0",
-    "highway-fast-v0",
-    "merge-v0",
-    "roundabout-v0",
-    "intersection-v0",
-)
+#: highway-env ids this package drives in (see :mod:`sim._scenarios`).
+SUPPORTED_ENVS: tuple[str, ...] = ENVS
 
 
 @dataclass

@@ -31,9 +31,7 @@ Episode end
 
 from __future__ import annotations
 
-import functools
 import math
-import warnings
 from os import PathLike
 from typing import Any
 
@@ -42,20 +40,13 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from mplib import MotionPrimitiveLibrary, primitive_trajectory
 from mplib.errors import ParameterError
 from sim._driver import TrajectoryDriver
 from sim._vehicle import BeyondEnd, Mode
 
-__all__ = ["PrimitiveEnv", "ENV_IDS", "TrajectoryInfo", "resolve_library"]
+__all__ = ["PrimitiveEnv", "TrajectoryInfo", "resolve_library"]
 
-#: gymnasium id (namespace ``mplib``) -> underlying highway-env id.
-ENV_IDS: dict[str, str] = {
-    "mplib/PrimitiveHighway-v0": "highway-v0",
-    "mplib/PrimitiveHighwayFast-v0": "highway-fast-v0",
-    "mplib/PrimitiveMerge-v0": "merge-v0",
-    "mplib/PrimitiveRoundabout-v0": "roundabout-v0",
-    "mplib/PrimitiveIntersection-v0": "intersection-v0",
-}
 
 
 class TrajectoryInfo:
@@ -100,21 +91,14 @@ class TrajectoryInfo:
         return f"TrajectoryInfo(shape={self.shape})"
 
 
-@functools.lru_cache(maxsize=4)
-def _toy_library(seed: int) -> Any:
-    from mplib._library import toy_library
-
-    return toy_library() if seed == 0 else toy_library(seed=seed)  # share toy_library()'s own cache
-
-
-def resolve_library(library: Any) -> Any:
+def resolve_library(library: MotionPrimitiveLibrary | str | PathLike[str] | None) -> MotionPrimitiveLibrary:
     """Turn the ``library`` argument of :class:`PrimitiveEnv` into a library object.
 
     Parameters
     ----------
     library : MotionPrimitiveLibrary, str, path-like or None
-        A library, the path of a saved library, or ``None`` for ``mplib._library.toy_library()``
-        (built once per process).
+        A library, the path of a saved library, or ``None`` for the default library,
+        :func:`mplib.bundled_library` (the same default as the CLI's).
 
     Returns
     -------
@@ -128,10 +112,10 @@ def resolve_library(library: Any) -> Any:
     LibraryFileError
         If the file cannot be loaded.
     """
-    from mplib._library import MotionPrimitiveLibrary
-
     if library is None:
-        return _toy_library(0)
+        from mplib import bundled_library
+
+        return bundled_library()
     if isinstance(library, MotionPrimitiveLibrary):
         return library
     if isinstance(library, str | PathLike):
@@ -151,7 +135,7 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         Underlying highway-env id, e.g. ``"highway-fast-v0"``.
     library : MotionPrimitiveLibrary, str, path-like or None
         The primitives; a path is loaded with ``MotionPrimitiveLibrary.load``; ``None`` uses
-        ``mplib._library.toy_library()``.
+        :func:`mplib.bundled_library`, the project's one default library.
     mode : {"kinematic", "dynamic"}
         How the ego follows each primitive's trajectory (see :mod:`sim._vehicle`).
     config : dict, optional
@@ -311,12 +295,7 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         ndarray of shape (n, 5)
             Rows ``[t, x, y, theta, v]``, ``t`` relative to now from 0 to about T [s].
         """
-        from mplib._dmp import to_kinematic
-
-        n_steps = max(2, int(round(duration / self.plan_dt)) + 1)
-        _, y, _ = self.library.rollout([primitive], goal[None, :], [duration], self.plan_dt, n_steps=n_steps)
-        x0, y0, theta0, v0 = self.driver.ego_state()
-        return np.asarray(to_kinematic(y[0], self.plan_dt, x0, y0, theta0, v0), dtype=np.float64)
+        return primitive_trajectory(self.library, primitive, goal, duration, self.driver.ego_state(), self.plan_dt)
 
     def step(self, action: dict[str, Any]) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Drive one retargeted primitive in closed loop.
@@ -373,20 +352,3 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
     def close(self) -> None:
         """Close the underlying highway-env environment."""
         self.driver.close()
-
-
-def register_envs() -> None:
-    """Register the ``mplib/Primitive*-v0`` ids, and the same names without namespace.
-
-    The un-namespaced copies make ``gymnasium.make("sim:PrimitiveHighway-v0")`` work: gymnasium
-    imports the module before ``:`` and looks the rest up as an id (``"sim:mplib/PrimitiveHighway-v0"``
-    works as well). Idempotent.
-    """
-    for gym_id, env_id in ENV_IDS.items():
-        for name in (gym_id, gym_id.split("/", 1)[1]):
-            if name in gym.registry:
-                continue
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                gym.register(id=name, entry_point="sim._envs:PrimitiveEnv", kwargs={"env_id": env_id},
-                             disable_env_checker=False)

@@ -31,18 +31,13 @@ from os import PathLike
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
+from mplib import wrap_angle
 from mplib.errors import ParameterError
 
-__all__ = ["SensorNoise", "RecordResult", "record_episodes", "record_log", "wrap_heading"]
+__all__ = ["SensorNoise", "RecordResult", "record_episodes", "record_log"]
 
 EgoBehaviour = Literal["idm", "idle"]
-
-
-def wrap_heading(heading: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Wrap angles to (−π, π] [rad]."""
-    return np.pi - np.mod(np.pi - np.asarray(heading, dtype=np.float64), 2 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -293,7 +288,7 @@ def _record_one(env: Any, env_id: str, seed: int, k: int, duration_s: float | No
             y = y + noise_rng.normal(0.0, noise.position_std, n)
             heading = heading + noise_rng.normal(0.0, noise.heading_std, n)
             speed = np.maximum(speed + noise_rng.normal(0.0, noise.speed_std, n), 0.0)
-        tracks.append(make_track(env_id, scenario, str(track_id), arr[:, 0], x, y, wrap_heading(heading), speed,
+        tracks.append(make_track(env_id, scenario, str(track_id), arr[:, 0], x, y, wrap_angle(heading), speed,
                                  source=f"sim:{env_id}"))
     summary = {
         "scenario": scenario,

@@ -42,6 +42,7 @@ from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 from numpy.typing import ArrayLike, NDArray
 
+from mplib import wrap_angle
 from mplib.errors import ParameterError
 
 __all__ = ["TrackingController", "TrajectoryVehicle", "validate_trajectory", "interpolate_trajectory"]
@@ -196,10 +197,6 @@ def interpolate_trajectory(
         float(a[3] + w * (b[3] - a[3])),
         float(a[4] + w * (b[4] - a[4])),
     )
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class TrajectoryVehicle(Vehicle):
@@ -393,7 +390,7 @@ class TrajectoryVehicle(Vehicle):
         # The bicycle model moves along heading + slip β, so aim the heading at θ_d − β_ff for the
         # course (what the plan's θ is) to match θ_d in steady turns.
         beta_ff = math.asin(max(-1.0, min(1.0, omega_ff * half_length / max(abs(speed), c.v_min))))
-        omega = omega_ff + c.k_heading * _wrap(theta_des - beta_ff - float(self.heading))
+        omega = omega_ff + c.k_heading * float(wrap_angle(theta_des - beta_ff - float(self.heading)))
         if abs(speed) > 1e-3:
             sin_beta = max(-1.0, min(1.0, omega * half_length / speed))
             steering = math.atan(2.0 * math.tan(math.asin(sin_beta)))

@@ -109,7 +109,7 @@ def test_bad_input_exit_2_one_line(tmp_path, logs, lib, argv, needle):
 
 
 def test_split_is_stratified_and_seeded(bundled):
-    from mplib._cli_learn import split_tracks
+    from mplib import split_tracks
 
     tracks = bundled[0]
     tr1, te1 = split_tracks(tracks, 0.25, seed=0)

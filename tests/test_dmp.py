@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mplib._conventions import to_kinematic
 from mplib._dmp import (
     DMPBatch,
     DMPConfig,
@@ -19,7 +20,6 @@ from mplib._dmp import (
     estimate_yd0,
     forcing_scale,
     retarget,
-    to_kinematic,
 )
 from mplib.errors import ParameterError
 
@@ -359,7 +359,7 @@ def test_fig2_on_real_segments(tmp_path: Path) -> None:
     import json
     import math
 
-    from mplib._cli_plot import plot_fig2
+    from mplib import plot_fig2
 
     summary = plot_fig2(tmp_path, seed=3)
     assert (tmp_path / "fig2_dmp.png").stat().st_size > 50_000

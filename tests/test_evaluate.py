@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from mplib.errors import ParameterError
-from planner import evaluate, human_likeness
-from planner._evaluate import comfort_samples, human_samples
+from sim import evaluate, human_likeness
+from sim._evaluate import comfort_samples, human_samples
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
 
@@ -18,7 +18,7 @@ warnings.filterwarnings("ignore", category=DeprecationWarning)
 @pytest.fixture(scope="module")
 def library():
     # the default library of `mplib evaluate` (learned from the bundled logs, ~5 s once per process)
-    from mplib._library import bundled_library
+    from mplib import bundled_library
 
     return bundled_library()
 

@@ -42,7 +42,7 @@ def test_arguments_and_episode_plan(ltp):
 
 
 def test_one_job_table_and_plots(ltp, tmp_path):
-    from mplib._library import toy_library
+    from mplib import toy_library
 
     lib_path = tmp_path / "library.json"
     toy_library().save(lib_path)

@@ -33,7 +33,7 @@ warnings.filterwarnings("ignore", category=DeprecationWarning)
 
 @pytest.fixture(scope="module")
 def library():
-    from mplib._library import toy_library
+    from mplib import toy_library
 
     return toy_library()
 
@@ -317,7 +317,7 @@ def test_closing_on_a_slow_leader_with_the_next_lane_taken_brakes_in_lane():
 
     import gymnasium as gym
 
-    from mplib._library import bundled_library
+    from mplib import bundled_library
     from planner._world import OtherVehicle
 
     env = gym.make("highway-fast-v0")

@@ -21,7 +21,7 @@ warnings.filterwarnings("ignore", category=DeprecationWarning)
 
 @pytest.fixture(scope="module")
 def toy():
-    from mplib._library import toy_library
+    from mplib import toy_library
 
     return toy_library()
 

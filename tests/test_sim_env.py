@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sim
-from mplib._library import MotionPrimitiveLibrary, toy_library
+from mplib import MotionPrimitiveLibrary, bundled_library, toy_library
 from mplib.errors import ParameterError
 from sim import DiscretePrimitiveActions, FlatBoxActions, PrimitiveEnv
 
@@ -234,7 +234,7 @@ def test_library_argument_forms(library: MotionPrimitiveLibrary, tmp_path: Any) 
     library.save(path)
     env = PrimitiveEnv("highway-fast-v0", str(path))
     assert len(env.library) == len(library)
-    assert len(PrimitiveEnv("highway-fast-v0", None).library) == len(toy_library())
+    assert PrimitiveEnv("highway-fast-v0", None).library is bundled_library()  # the one default library
     with pytest.raises(ParameterError):
         PrimitiveEnv("highway-fast-v0", 42)
 

@@ -11,15 +11,7 @@ import pytest
 from mplib._logs import load_logs
 from mplib.cli import main
 from mplib.errors import ParameterError
-from sim._record import SensorNoise, record_episodes, record_log, wrap_heading
-
-
-def test_wrap_heading_range() -> None:
-    h = np.array([-np.pi, np.pi, 3 * np.pi, -3.5 * np.pi, 0.2, 7.0])
-    w = wrap_heading(h)
-    assert np.all(w > -np.pi) and np.all(w <= np.pi)
-    np.testing.assert_allclose(np.cos(w), np.cos(h), atol=1e-12)
-    assert w[0] == pytest.approx(np.pi) and w[1] == pytest.approx(np.pi)
+from sim._record import SensorNoise, record_episodes, record_log
 
 
 def test_recorded_log_loads_back(tmp_path: Path) -> None:

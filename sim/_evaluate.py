@@ -47,18 +47,14 @@ from scipy.signal import savgol_filter
 from scipy.stats import wasserstein_distance
 
 from mplib.errors import ParameterError
-from planner._baselines import IdlePlanner, IDMPlanner, Planner
-from planner._config import PlannerConfig
-from planner._search import PrimitivePlanner
-from planner._world import WorldState
+from planner import IdlePlanner, IDMPlanner, Planner, PlannerConfig, PrimitivePlanner, WorldState
+from sim._scenarios import ENVS, POLICIES
 
 __all__ = ["evaluate", "ENVS", "POLICIES", "comfort_samples", "human_samples", "human_likeness",
            "make_policy"]
 
 FloatArray = NDArray[np.float64]
 
-ENVS: tuple[str, ...] = ("highway-fast-v0", "highway-v0", "merge-v0", "roundabout-v0", "intersection-v0")
-POLICIES: tuple[str, ...] = ("primitives", "idm", "idle")
 RESAMPLE_DT = 0.1  # [s] common step of ego and human time series
 _SG_WINDOW = 11  # samples (1.1 s at 0.1 s)
 TTC_CAP = 100.0  # [s]
@@ -238,7 +234,7 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
     ParameterError
         For an unknown env or policy, or a non-positive number of episodes.
     """
-    from sim import TrajectoryDriver
+    from sim._driver import TrajectoryDriver
 
     if env_id not in ENVS:
         raise ParameterError(f"The 'env_id' parameter of evaluate must be one of {ENVS}. Got {env_id!r} instead.")
