@@ -2,8 +2,8 @@
 
 :func:`plot_fig2` (``mplib plot dmp``) draws the paper's Fig. 2 (Wang et al., ITSC 2018): two real NGSIM
 segments, a sharp turn from Lankershim Boulevard and a lane change from US-101, demonstrated against learned
-(DMP, :mod:`mplib._dmp`) Δθ_m, Δθ̇_m, Δv_m and Δv̇_m, with the deviations d_pos and d_vel of Eq. 19-20, and the same primitives
-retargeted to other goals and durations. ``experiments/plot_dmp.py`` runs the same code.
+(DMP, :mod:`mplib._dmp`) Δθ_m, Δθ̇_m, Δv_m and Δv̇_m, with the deviations d_pos and d_vel of Eq. 19-20, and the
+same primitives retargeted to other goals and durations. ``experiments/plot_dmp.py`` runs the same code.
 """
 
 from __future__ import annotations
