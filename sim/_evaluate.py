@@ -37,7 +37,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,15 +46,18 @@ from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 from scipy.stats import wasserstein_distance
 
+from mplib import MotionPrimitiveLibrary
 from mplib.errors import ParameterError
 from planner import IdlePlanner, IDMPlanner, Planner, PlannerConfig, PrimitivePlanner, WorldState
 from sim._scenarios import ENVS, POLICIES
 
-__all__ = ["evaluate", "ENVS", "POLICIES", "comfort_samples", "human_samples", "human_likeness",
-           "make_policy"]
+__all__ = ["evaluate", "EpisodeRunner", "EpisodeResult", "summarize", "TIMING_KEYS", "ENVS", "POLICIES", "comfort_samples",
+           "human_samples", "human_likeness", "make_policy"]
 
 FloatArray = NDArray[np.float64]
 
+#: per-episode metrics that are wall-clock times: the only ones that differ between two runs of one seed.
+TIMING_KEYS: tuple[str, ...] = ("plan_ms_p50", "plan_ms_p99")
 RESAMPLE_DT = 0.1  # [s] common step of ego and human time series
 _SG_WINDOW = 11  # samples (1.1 s at 0.1 s)
 TTC_CAP = 100.0  # [s]
@@ -135,7 +138,7 @@ def human_likeness(samples: dict[str, FloatArray]) -> float | None:
     return float(np.mean(dists))
 
 
-def make_policy(policy: str, library: Any, config: PlannerConfig) -> Planner:
+def make_policy(policy: str, library: MotionPrimitiveLibrary | None, config: PlannerConfig) -> Planner:
     """Instantiate a policy by name (see :data:`POLICIES`).
 
     Parameters
@@ -189,9 +192,186 @@ def _percentile(values: list[float] | FloatArray, q: float) -> float | None:
     return float(np.percentile(arr, q)) if arr.size else None
 
 
-def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, seed: int = 0,
-             video: str | Path | None = None, progress: bool = True, *, config: PlannerConfig | None = None,
-             max_episode_s: float = 60.0, mode: str = "kinematic",
+@dataclass
+class EpisodeResult:
+    """The outcome of one closed-loop episode (see :class:`EpisodeRunner`).
+
+    Attributes
+    ----------
+    metrics : dict
+        JSON-able per-episode metrics: ``seed``, ``crashed``, ``offroad``, ``success``, ``arrived``,
+        ``duration_s``, ``distance_m``, ``mean_speed_mps``, ``lane_changes``, ``emergency_plans``, ``decisions``,
+        ``plan_ms_p50``, ``plan_ms_p99``, ``jerk_p95``, ``lat_acc_p95``, ``min_ttc_s_p5``, ``human_likeness``.
+    plan_ms : list of float
+        Wall time of every decision [ms].
+    ttc : list of float
+        Smallest time-to-collision at every decision [s].
+    samples : dict of str to ndarray
+        Comfort samples (:func:`comfort_samples`) of the episode.
+    speed_integral : float
+        Integral of the ego speed over the episode [m].
+    frames : list of ndarray
+        Rendered frames (only when the runner records video).
+    """
+
+    metrics: dict[str, Any]
+    plan_ms: list[float]
+    ttc: list[float]
+    samples: dict[str, FloatArray]
+    speed_integral: float
+    frames: list[NDArray[np.uint8]] = field(default_factory=list)
+
+
+class EpisodeRunner:
+    """Run seeded closed-loop episodes of one policy in one scenario, reusing the env and the planner.
+
+    Parameters
+    ----------
+    env_id : str
+        One of :data:`ENVS`.
+    policy : str
+        One of :data:`POLICIES`.
+    library : MotionPrimitiveLibrary, optional
+        The primitives (``"primitives"`` policy only).
+    config : PlannerConfig, optional
+        Planner configuration (defaults to ``PlannerConfig.for_env(env_id)``).
+    max_episode_s : float
+        Safety cap on episode length for envs without a time limit [s].
+    mode : {"kinematic", "dynamic"}
+        How the ego follows plans (see :class:`sim.TrajectoryDriver`).
+    render : bool
+        Render frames (for :meth:`run` with ``record=True``).
+    """
+
+    def __init__(self, env_id: str, policy: str, library: MotionPrimitiveLibrary | None = None, *,
+                 config: PlannerConfig | None = None, max_episode_s: float = 60.0, mode: str = "kinematic",
+                 render: bool = False) -> None:
+        from sim._driver import TrajectoryDriver
+
+        if env_id not in ENVS:
+            raise ParameterError(f"The 'env_id' parameter of evaluate must be one of {ENVS}. "
+                                 f"Got {env_id!r} instead.")
+        self.env_id = env_id
+        self.policy = policy
+        self.config = config if config is not None else PlannerConfig.for_env(env_id)
+        self.planner = make_policy(policy, library, self.config)
+        if render:
+            from sim._video import ensure_headless
+
+            ensure_headless()
+        self.driver = TrajectoryDriver(env_id, mode=mode,  # type: ignore[arg-type]
+                                       render_mode="rgb_array" if render else None)
+        self.period = self.driver.dt_sim if policy == "idm" else self.config.replan_period_s
+        dur = self.driver.duration
+        self.limit = min(dur, max_episode_s) if math.isfinite(dur) else max_episode_s
+
+    def close(self) -> None:
+        """Close the env."""
+        self.driver.close()
+
+    def run(self, seed: int, *, record: bool = False) -> EpisodeResult:
+        """Run one episode from ``reset(seed)``; returns its :class:`EpisodeResult`."""
+        driver, planner = self.driver, self.planner
+        driver.reset(seed=seed)
+        planner.reset()
+        rows: list[FloatArray] = []
+        frames: list[NDArray[np.uint8]] = []
+        plan_ms: list[float] = []
+        ttcs: list[float] = []
+        crashed = offroad = False
+        ended = False
+        lane_changes = 0
+        last_lane = tuple(driver.ego.lane_index)
+        n_emergency = 0
+        while driver.time < self.limit - 1e-9:
+            t0 = time.perf_counter()
+            state = WorldState.from_driver(driver)
+            traj = planner.plan(state)
+            plan_ms.append((time.perf_counter() - t0) * 1e3)
+            ttcs.append(_min_ttc(state))
+            if isinstance(planner, PrimitivePlanner) and planner.info.emergency:
+                n_emergency += 1
+            res = driver.follow(traj, self.period, record_frames=record)
+            if record and res.frames:
+                frames.extend(res.frames)
+            rows.append(res.executed if not rows else res.executed[1:])
+            crashed |= res.crashed
+            offroad |= res.offroad
+            lane = tuple(driver.ego.lane_index)
+            if lane[:2] == last_lane[:2] and lane[2] != last_lane[2]:
+                lane_changes += 1
+            last_lane = lane
+            if res.crashed or res.terminated or res.truncated:
+                ended = res.terminated or res.truncated
+                break
+        ex = np.concatenate(rows)
+        dur = float(ex[-1, 0] - ex[0, 0])
+        dist = float(np.sum(np.hypot(np.diff(ex[:, 1]), np.diff(ex[:, 2]))))
+        # time-average speed (trapezoid), crash frames included
+        speed_integral = float(np.sum(0.5 * (ex[1:, 4] + ex[:-1, 4]) * np.diff(ex[:, 0]))) if ex.shape[0] > 1 \
+            else 0.0
+        ok = ex if not crashed else ex[:-1]
+        samples = comfort_samples(ok[:, 0], ok[:, 3], ok[:, 4])
+        arrived = None
+        env = driver.unwrapped
+        if hasattr(env, "has_arrived"):
+            arrived = bool(env.has_arrived(driver.ego))
+        metrics = {"seed": seed, "crashed": bool(crashed), "offroad": bool(offroad),
+                   "success": bool(ended and not crashed), "arrived": arrived, "duration_s": dur,
+                   "distance_m": dist, "mean_speed_mps": dist / dur if dur > 0 else 0.0,
+                   "lane_changes": lane_changes, "emergency_plans": n_emergency, "decisions": len(plan_ms),
+                   "plan_ms_p50": _percentile(plan_ms, 50), "plan_ms_p99": _percentile(plan_ms, 99),
+                   "jerk_p95": _percentile(np.abs(samples["jerk"]), 95),
+                   "lat_acc_p95": _percentile(np.abs(samples["lat_acc"]), 95),
+                   "min_ttc_s_p5": _percentile(ttcs, 5), "human_likeness": human_likeness(samples)}
+        return EpisodeResult(metrics, plan_ms, ttcs, samples, speed_integral if dur > 0 else 0.0, frames)
+
+
+def summarize(env_id: str, policy: str, seed: int, results: list[EpisodeResult], *, period: float,
+              config: PlannerConfig | None, keep_samples: bool = False) -> dict[str, Any]:
+    """Pool episodes into the summary of :func:`evaluate` (see the module docstring for the metrics)."""
+    per_episode = [r.metrics for r in results]
+    n = len(per_episode)
+    plan_ms = [v for r in results for v in r.plan_ms]
+    ttcs = [v for r in results for v in r.ttc]
+    all_samples = {k: np.concatenate([r.samples[k] for r in results]) if results else np.zeros(0)
+                   for k in ("lat_acc", "jerk", "acc")}
+    total_time = sum(e["duration_s"] for e in per_episode if e["duration_s"] > 0)
+    speed_integral = sum(r.speed_integral for r in results)
+    arrived_list = [e["arrived"] for e in per_episode if e["arrived"] is not None]
+    result: dict[str, Any] = {
+        "env": env_id,
+        "policy": policy,
+        "episodes": n,
+        "seed": seed,
+        "collision_rate": sum(e["crashed"] for e in per_episode) / n,
+        "offroad_rate": sum(e["offroad"] for e in per_episode) / n,
+        "success_rate": sum(e["success"] for e in per_episode) / n,
+        "arrived_rate": (sum(arrived_list) / len(arrived_list)) if arrived_list else None,
+        "mean_speed_mps": speed_integral / total_time if total_time > 0 else 0.0,
+        "distance_m": statistics.fmean(e["distance_m"] for e in per_episode),
+        "lane_changes": statistics.fmean(e["lane_changes"] for e in per_episode),
+        "plan_ms_p50": _percentile(plan_ms, 50),
+        "plan_ms_p99": _percentile(plan_ms, 99),
+        "decisions": len(plan_ms),
+        "jerk_p95": _percentile(np.abs(all_samples["jerk"]), 95),
+        "lat_acc_p95": _percentile(np.abs(all_samples["lat_acc"]), 95),
+        "min_ttc_s_p5": _percentile(ttcs, 5),
+        "human_likeness": human_likeness(all_samples),
+        "emergency_rate": (sum(e["emergency_plans"] for e in per_episode) / max(len(plan_ms), 1))
+        if policy == "primitives" else None,
+        "replan_period_s": period,
+        "config": asdict(config) if (policy != "idm" and config is not None) else None,
+        "per_episode": per_episode,
+    }
+    if keep_samples:
+        result["samples"] = {k: v.tolist() for k, v in all_samples.items()}
+    return result
+
+
+def evaluate(env_id: str, policy: str, library: MotionPrimitiveLibrary | None = None, episodes: int = 10,
+             seed: int = 0, video: str | Path | None = None, progress: bool = True, *,
+             config: PlannerConfig | None = None, max_episode_s: float = 60.0, mode: str = "kinematic",
              on_episode: Callable[[dict[str, Any]], None] | None = None,
              keep_samples: bool = False) -> dict[str, Any]:
     """Run a policy in closed loop for several seeded episodes and summarise.
@@ -219,7 +399,7 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
     mode : {"kinematic", "dynamic"}
         How the ego follows plans (see :class:`sim.TrajectoryDriver`).
     on_episode : callable, optional
-        Called with each episode's summary dictionary (for logging long runs).
+        Called with each episode's metrics dictionary (for logging long runs).
     keep_samples : bool
         Add ``"samples"``: the ego's comfort samples (``lat_acc``, ``jerk``, ``acc`` lists, see
         :func:`comfort_samples`) over all episodes, for distribution plots.
@@ -234,128 +414,36 @@ def evaluate(env_id: str, policy: str, library: Any = None, episodes: int = 10, 
     ParameterError
         For an unknown env or policy, or a non-positive number of episodes.
     """
-    from sim._driver import TrajectoryDriver
-
     if env_id not in ENVS:
         raise ParameterError(f"The 'env_id' parameter of evaluate must be one of {ENVS}. Got {env_id!r} instead.")
     if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
         raise ParameterError(f"The 'episodes' parameter of evaluate must be an int >= 1. Got {episodes!r} instead.")
     if not (isinstance(seed, int) and not isinstance(seed, bool)):
         raise ParameterError(f"The 'seed' parameter of evaluate must be an int. Got {seed!r} instead.")
-    cfg = config if config is not None else PlannerConfig.for_env(env_id)
-    planner = make_policy(policy, library, cfg)
-    render = "rgb_array" if video is not None else None
-    if video is not None:
-        from sim._video import ensure_headless
-
-        ensure_headless()
-    driver = TrajectoryDriver(env_id, mode=mode, render_mode=render)  # type: ignore[arg-type]
-    period = driver.dt_sim if policy == "idm" else cfg.replan_period_s
-    limit = min(driver.duration, max_episode_s) if math.isfinite(driver.duration) else max_episode_s
-
+    runner = EpisodeRunner(env_id, policy, library, config=config, max_episode_s=max_episode_s, mode=mode,
+                           render=video is not None)
     bar = None
     if progress and sys.stderr.isatty():
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc=f"{env_id} {policy}", file=sys.stderr, leave=False)
-    plan_ms: list[float] = []
-    ttcs: list[float] = []
-    comfort: dict[str, list[FloatArray]] = {"lat_acc": [], "jerk": [], "acc": []}
-    per_episode: list[dict[str, Any]] = []
-    total_time = 0.0
-    speed_integral = 0.0
-    frames: list[NDArray[np.uint8]] = []
-    for ep in range(episodes):
-        ep_seed = seed + ep
-        driver.reset(seed=ep_seed)
-        planner.reset()
-        record = video is not None and ep == 0
-        rows: list[FloatArray] = []
-        crashed = offroad = False
-        ended = False
-        lane_changes = 0
-        last_lane = tuple(driver.ego.lane_index)
-        n_emergency = 0
-        while driver.time < limit - 1e-9:
-            t0 = time.perf_counter()
-            state = WorldState.from_driver(driver)
-            traj = planner.plan(state)
-            plan_ms.append((time.perf_counter() - t0) * 1e3)
-            ttcs.append(_min_ttc(state))
-            if isinstance(planner, PrimitivePlanner) and planner.info.emergency:
-                n_emergency += 1
-            res = driver.follow(traj, period, record_frames=record)
-            if record and res.frames:
-                frames.extend(res.frames)
-            rows.append(res.executed if not rows else res.executed[1:])
-            crashed |= res.crashed
-            offroad |= res.offroad
-            lane = tuple(driver.ego.lane_index)
-            if lane[:2] == last_lane[:2] and lane[2] != last_lane[2]:
-                lane_changes += 1
-            last_lane = lane
-            if res.crashed or res.terminated or res.truncated:
-                ended = res.terminated or res.truncated
-                break
-        ex = np.concatenate(rows)
-        dur = float(ex[-1, 0] - ex[0, 0])
-        dist = float(np.sum(np.hypot(np.diff(ex[:, 1]), np.diff(ex[:, 2]))))
-        # time-average speed (trapezoid), crash frames included
-        if ex.shape[0] > 1:
-            speed_integral += float(np.sum(0.5 * (ex[1:, 4] + ex[:-1, 4]) * np.diff(ex[:, 0])))
-            total_time += dur
-        ok = ex if not crashed else ex[:-1]
-        samples = comfort_samples(ok[:, 0], ok[:, 3], ok[:, 4])
-        for k in comfort:
-            comfort[k].append(samples[k])
-        arrived = None
-        env = driver.unwrapped
-        if hasattr(env, "has_arrived"):
-            arrived = bool(env.has_arrived(driver.ego))
-        summary = {"seed": ep_seed, "crashed": bool(crashed), "offroad": bool(offroad),
-                   "success": bool(ended and not crashed), "arrived": arrived, "duration_s": dur,
-                   "distance_m": dist, "mean_speed_mps": dist / dur if dur > 0 else 0.0,
-                   "lane_changes": lane_changes, "emergency_plans": n_emergency}
-        per_episode.append(summary)
-        if on_episode is not None:
-            on_episode(summary)
+    results: list[EpisodeResult] = []
+    try:
+        for ep in range(episodes):
+            res = runner.run(seed + ep, record=video is not None and ep == 0)
+            results.append(res)
+            if on_episode is not None:
+                on_episode(res.metrics)
+            if bar is not None:
+                bar.update(1)
+    finally:
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    driver.close()
+            bar.close()
+        runner.close()
+    frames = results[0].frames if results else []
     if video is not None and frames:
         from sim._video import save_video
 
-        save_video(video, frames, fps=float(driver.simulation_frequency))
-    all_samples = {k: np.concatenate(v) if v else np.zeros(0) for k, v in comfort.items()}
-    n = len(per_episode)
-    arrived_list = [e["arrived"] for e in per_episode if e["arrived"] is not None]
-    result: dict[str, Any] = {
-        "env": env_id,
-        "policy": policy,
-        "episodes": n,
-        "seed": seed,
-        "collision_rate": sum(e["crashed"] for e in per_episode) / n,
-        "offroad_rate": sum(e["offroad"] for e in per_episode) / n,
-        "success_rate": sum(e["success"] for e in per_episode) / n,
-        "arrived_rate": (sum(arrived_list) / len(arrived_list)) if arrived_list else None,
-        "mean_speed_mps": speed_integral / total_time if total_time > 0 else 0.0,
-        "distance_m": statistics.fmean(e["distance_m"] for e in per_episode),
-        "lane_changes": statistics.fmean(e["lane_changes"] for e in per_episode),
-        "plan_ms_p50": _percentile(plan_ms, 50),
-        "plan_ms_p99": _percentile(plan_ms, 99),
-        "decisions": len(plan_ms),
-        "jerk_p95": _percentile(np.abs(all_samples["jerk"]), 95),
-        "lat_acc_p95": _percentile(np.abs(all_samples["lat_acc"]), 95),
-        "min_ttc_s_p5": _percentile(ttcs, 5),
-        "human_likeness": human_likeness(all_samples),
-        "emergency_rate": (sum(e["emergency_plans"] for e in per_episode) / max(len(plan_ms), 1))
-        if policy == "primitives" else None,
-        "replan_period_s": period,
-        "config": asdict(cfg) if policy != "idm" else None,
-        "per_episode": per_episode,
-    }
-    if keep_samples:
-        result["samples"] = {k: v.tolist() for k, v in all_samples.items()}
-    return result
+        save_video(video, frames, fps=float(runner.driver.simulation_frequency))
+    return summarize(env_id, policy, seed, results, period=runner.period, config=runner.config,
+                     keep_samples=keep_samples)

@@ -53,7 +53,12 @@ def test_one_job_table_and_plots(ltp, tmp_path):
                "max_episode_s": 3.0, "video": str(video) if policy == "primitives" else None}
         results.append(ltp._run_one(job))
     again = ltp._run_one({**job, "video": None})
-    assert again["per_episode"] == results[-1]["per_episode"]  # seeded: same outcome
+    from sim._evaluate import TIMING_KEYS
+
+    def outcome(r):
+        return [{k: v for k, v in e.items() if k not in TIMING_KEYS} for e in r["per_episode"]]
+
+    assert outcome(again) == outcome(results[-1])  # seeded: same outcome
     for r in results:
         assert r["episodes"] == 1 and r["decisions"] > 0 and len(r["samples"]["acc"]) > 0
         assert r["collision_rate"] == 0.0
