@@ -51,8 +51,8 @@ from mplib.errors import ParameterError
 from planner import IdlePlanner, IDMPlanner, Planner, PlannerConfig, PrimitivePlanner, WorldState
 from sim._scenarios import ENVS, POLICIES
 
-__all__ = ["evaluate", "EpisodeRunner", "EpisodeResult", "summarize", "TIMING_KEYS", "ENVS", "POLICIES", "comfort_samples",
-           "human_samples", "human_likeness", "make_policy"]
+__all__ = ["evaluate", "EpisodeRunner", "EpisodeResult", "summarize", "TIMING_KEYS", "ENVS", "POLICIES",
+           "comfort_samples", "human_samples", "human_likeness", "make_policy"]
 
 FloatArray = NDArray[np.float64]
 
