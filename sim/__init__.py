@@ -16,7 +16,15 @@ from sim._scenarios import ENVS, POLICIES, SCENARIOS, Scenario
 if TYPE_CHECKING:
     from sim._driver import SUPPORTED_ENVS, FollowResult, TrajectoryDriver, lane_following_trajectory
     from sim._envs import PrimitiveEnv
-    from sim._evaluate import evaluate, human_likeness, human_samples
+    from sim._evaluate import (
+        TIMING_KEYS,
+        EpisodeResult,
+        EpisodeRunner,
+        evaluate,
+        human_likeness,
+        human_samples,
+        summarize,
+    )
     from sim._vehicle import TrackingController, TrajectoryVehicle
     from sim._wrappers import DiscretePrimitiveActions, FlatBoxActions
 
@@ -26,7 +34,7 @@ _LAZY: dict[str, str] = {
     "TrajectoryDriver": "sim._driver",
     "lane_following_trajectory": "sim._driver",
     "PrimitiveEnv": "sim._envs",
-    "evaluate": "sim._evaluate",
+    **dict.fromkeys(("TIMING_KEYS", "EpisodeResult", "EpisodeRunner", "evaluate", "summarize"), "sim._evaluate"),
     "human_likeness": "sim._evaluate",
     "human_samples": "sim._evaluate",
     "TrackingController": "sim._vehicle",
@@ -39,6 +47,8 @@ __all__ = [
     "DiscretePrimitiveActions",
     "ENVS",
     "ENV_IDS",
+    "EpisodeResult",
+    "EpisodeRunner",
     "FlatBoxActions",
     "FollowResult",
     "POLICIES",
@@ -46,6 +56,7 @@ __all__ = [
     "SCENARIOS",
     "SUPPORTED_ENVS",
     "Scenario",
+    "TIMING_KEYS",
     "TrackingController",
     "TrajectoryDriver",
     "TrajectoryVehicle",
@@ -54,6 +65,7 @@ __all__ = [
     "human_samples",
     "lane_following_trajectory",
     "register_envs",
+    "summarize",
 ]
 
 
