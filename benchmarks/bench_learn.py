@@ -14,11 +14,17 @@ time is extrapolated to the paper's 81 h of driving by that power law from the l
 least-squares line ``a + b·n_states`` (a: interpreter, libraries and fixed tables), with the bundled data's
 states per hour converting hours to states.
 
-``--profile FACTOR`` additionally learns FACTOR× in-process under :mod:`tracemalloc` and reports the peak
-traced memory of each learning stage and the sizes of the candidate-statistics arrays that live through EM.
+``--distributed-factor K`` (default 16) also learns K× the data written as K files (one per copy) with
+``mplib learn FILE... --workers N`` (``--distributed-workers``, default 2): a local Dask cluster, the files read
+on the workers in partitions, EM statistics reduced in the client. It reports that command's wall time (cluster
+start included) and its learning time, and whether the library equals the single-process one of the same
+factor (:func:`mplib.libraries_close`).
+
+``--profile FACTOR`` additionally learns FACTOR× in-process under :mod:`tracemalloc` and reports the peak traced
+memory of the whole fit and the growth of the process's peak RSS (public API only, no hooks into the stages).
 
 Usage: python benchmarks/bench_learn.py [--json] [--factors 1 4 16] [--seed S] [--primitives M]
-       [--profile FACTOR]
+       [--profile FACTOR] [--distributed-factor 16] [--distributed-workers 2]
 """
 
 from __future__ import annotations
@@ -87,7 +93,7 @@ def run_learn(log_path: Path, out_dir: Path, *, seed: int, primitives: int,
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = str(blas_threads)
     load_before = os.getloadavg()[0]
-    lib_path = out_dir / "lib.json"
+    lib_path = out_dir / f"lib_{log_path.name.split('.')[0]}.json"
     stdout_path = out_dir / "learn_stdout.json"
     stderr_path = out_dir / "learn_stderr.txt"
     cmd = [sys.executable, "-m", "mplib.cli", "learn", str(log_path), "-o", str(lib_path), "--json", "--quiet",
@@ -105,7 +111,7 @@ def run_learn(log_path: Path, out_dir: Path, *, seed: int, primitives: int,
             "peak_rss_mib": round(usage.ru_maxrss / 1024.0, 1),  # ru_maxrss is in KiB on Linux
             "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 3), "n_tracks": report["n_tracks"],
             "n_states": report["n_states"], "n1": report["n1"], "n2": report["n2"],
-            "n_iter": report["n_iter"], "loadavg_1min_before": round(load_before, 2)}
+            "n_iter": report["n_iter"], "loadavg_1min_before": round(load_before, 2), "library": str(lib_path)}
 
 
 def fit_scaling(n_states: Sequence[float], seconds: Sequence[float], rss_mib: Sequence[float],
@@ -159,73 +165,121 @@ def machine_info() -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------------------ profile
 def profile_memory(tracks: Sequence[Track], primitives: int, seed: int) -> dict[str, Any]:
-    """Peak traced memory per learning stage (in-process, tracemalloc) and the EM-resident arrays."""
+    """Peak memory of one in-process ``learn`` (public API only): traced Python/numpy peak and RSS growth.
+
+    ``tracemalloc`` traces every allocation made through Python's allocators, numpy arrays included; its peak
+    is the largest live total during the fit. The resident high-water mark (``VmHWM``) is reset just before the
+    fit where Linux allows it (``/proc/self/clear_refs``), so ``rss_peak_mib - rss_before_mib`` is what
+    learning added to what was already resident (the tracks, the interpreter and the libraries).
+    """
     import tracemalloc
 
-    from mplib import _segment, learn
+    from mplib import learn
 
-    stages = ("candidate_statistics", "_initial_model", "_e_step", "_m_step", "_decode", "_library_from_model")
-    peaks: dict[str, float] = {}
-    originals = {name: getattr(_segment, name) for name in stages}
-    holder: dict[str, Any] = {}
+    def status_mib(key: str) -> float | None:
+        try:
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) / 1024.0  # kB -> MiB
+        except OSError:
+            pass
+        return None
 
-    stack: list[list[int]] = []  # [memory at entry, highest peak seen inside] of the stages in progress
-
-    def wrap(name: str) -> Any:
-        fn = originals[name]
-
-        def inner(*a: Any, **kw: Any) -> Any:
-            # stages nest (_decode calls _e_step): an inner stage resets the one peak counter, so it hands
-            # its peak up to the enclosing stage
-            before, _ = tracemalloc.get_traced_memory()
-            if stack:
-                stack[-1][1] = max(stack[-1][1], tracemalloc.get_traced_memory()[1])
-            stack.append([before, before])
-            tracemalloc.reset_peak()
-            try:
-                res = fn(*a, **kw)
-            finally:
-                entry, seen = stack.pop()
-                peak = max(seen, tracemalloc.get_traced_memory()[1])
-                if stack:
-                    stack[-1][1] = max(stack[-1][1], peak)
-            peaks[name] = max(peaks.get(name, 0.0), (peak - entry) / 2**20)
-            if name == "candidate_statistics":
-                holder["cand"] = res
-            return res
-
-        return inner
-
+    try:
+        Path("/proc/self/clear_refs").write_text("5")  # reset the peak RSS to the current RSS
+        reset = True
+    except OSError:
+        reset = False
+    rss_before = status_mib("VmRSS")
     tracemalloc.start()
     try:
-        for name in stages:
-            setattr(_segment, name, wrap(name))
         t0 = time.perf_counter()
-        learn(tracks, method="probs", n_primitives=primitives, seed=seed)
+        lib, seg = learn(tracks, method="probs", n_primitives=primitives, seed=seed)
         seconds = time.perf_counter() - t0
-        _, total_peak = tracemalloc.get_traced_memory()
+        current, peak = tracemalloc.get_traced_memory()
     finally:
-        for name, fn in originals.items():
-            setattr(_segment, name, fn)
         tracemalloc.stop()
-    cand = holder["cand"]
-    arrays = {}
-    for field in ("track", "i", "span", "a", "b", "n", "n_int", "v_init", "goal", "duration", "eta", "rr", "bvec",
-                  "group", "lengths", "gram"):
-        arr = getattr(cand, field)
-        arrays[field] = {"shape": list(arr.shape), "mib": round(arr.nbytes / 2**20, 2)}
-    nb_max = int(cand.n_boundaries.max())
-    dense_mib = len(cand.n_boundaries) * nb_max * int(cand.span.max()) * 8 / 2**20
-    s, m = cand.size, primitives
-    return {"n_states": int(sum(t.n for t in tracks)), "n_candidates": s, "seconds_traced": round(seconds, 1),
-            "traced_peak_mib": round(total_peak / 2**20, 1),
-            "stage_peak_above_entry_mib": {k: round(v, 1) for k, v in peaks.items()},
-            "candidate_arrays": dict(sorted(arrays.items(), key=lambda kv: -kv[1]["mib"])),
-            "e_step_temporaries_mib": {"(S, M, 2) float64 each (_rss cross/quad[group]/result, _log_lik ll)":
-                                       round(s * m * 2 * 8 / 2**20, 1),
-                                       "(S, M) float64 each (logp, resp, omega)": round(s * m * 8 / 2**20, 1),
-                                       "dense (tracks, max boundaries, max span) per forward/backward/Viterbi":
-                                       round(dense_mib, 1)}}
+    rss_peak = status_mib("VmHWM") if reset else None
+    out: dict[str, Any] = {"n_states": int(sum(t.n for t in tracks)), "n_tracks": len(tracks),
+                           "seconds_traced": round(seconds, 1), "traced_peak_mib": round(peak / 2**20, 1),
+                           "traced_after_fit_mib": round(current / 2**20, 1), "n_iter": lib.provenance.get("n_iter"),
+                           "rss_before_mib": None if rss_before is None else round(rss_before, 1),
+                           "rss_peak_mib": None if rss_peak is None else round(rss_peak, 1)}
+    if rss_before is not None and rss_peak is not None:
+        out["rss_growth_mib"] = round(rss_peak - rss_before, 1)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ distributed
+def run_learn_distributed(paths: Sequence[Path], out_dir: Path, *, seed: int, primitives: int,
+                          workers: int) -> dict[str, Any]:
+    """``mplib learn FILE... --workers N`` as a child process: a local Dask cluster of N worker processes.
+
+    ``seconds`` is the whole command (cluster start included); ``learn_seconds`` the loading and learning on the
+    cluster, as ``mplib learn --json`` reports it. The workers are the child's own children, so no single peak
+    RSS describes the run; ``client_peak_rss_mib`` is the client process alone.
+    """
+    lib_path = out_dir / f"lib_distributed_w{workers}.json"
+    stdout_path = out_dir / "learn_distributed_stdout.json"
+    stderr_path = out_dir / "learn_distributed_stderr.txt"
+    cmd = [sys.executable, "-m", "mplib.cli", "learn", *map(str, paths), "-o", str(lib_path), "--json", "--quiet",
+           "--seed", str(seed), "--primitives", str(primitives), "--workers", str(workers)]
+    load_before = os.getloadavg()[0]
+    with open(stdout_path, "wb") as fout, open(stderr_path, "wb") as ferr:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=fout, stderr=ferr)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"mplib learn --workers failed: {stderr_path.read_text()[-2000:]}")
+    report = json.loads(stdout_path.read_text())
+    return {"seconds": round(wall, 3), "learn_seconds": report["seconds"], "workers": workers,
+            "n_partitions": report["n_partitions"], "n_tracks": report["n_tracks"], "n_states": report["n_states"],
+            "n_iter": report["n_iter"], "client_peak_rss_mib": round(usage.ru_maxrss / 1024.0, 1),
+            # the child's CPU time includes its reaped children (nannies and workers): CPU obtained per wall second
+            "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 3),
+            "cores_obtained": round((usage.ru_utime + usage.ru_stime) / wall, 2),
+            "loadavg_1min_before": round(load_before, 2), "library": str(lib_path)}
+
+
+def distributed_run(tracks: Sequence[Track], args: argparse.Namespace, tmp: Path, runs: list[dict[str, Any]]
+                    ) -> dict[str, Any]:
+    """Learn ``args.distributed_factor``× the data from one file per copy on a local Dask cluster.
+
+    The single-process reference is the run of the same factor above (its one file holds the same tracks in the
+    same order); it is run here when that factor was not in ``--factors``.
+    """
+    from mplib import MotionPrimitiveLibrary, libraries_close
+
+    k = args.distributed_factor
+    data = replicate(tracks, k, args.seed, heading_noise=args.heading_noise)
+    folder = tmp / f"distributed_x{k}"
+    folder.mkdir()
+    n = len(tracks)
+    paths = []
+    for c in range(k):  # copy c is data[c n:(c + 1) n] (see replicate)
+        p = folder / f"copy{c:03d}.csv.gz"
+        write_log(p, data[c * n:(c + 1) * n])
+        paths.append(p)
+    single = next((r for r in runs if r["factor"] == k), None)
+    if single is None:
+        path = tmp / f"replicated_x{k}.csv.gz"
+        write_log(path, data)
+        single = {"factor": k, **run_learn(path, tmp, seed=args.seed, primitives=args.primitives)}
+    del data
+    log(f"{k}x on {args.distributed_workers} Dask workers ({k} files)")
+    dist = run_learn_distributed(paths, tmp, seed=args.seed, primitives=args.primitives,
+                                 workers=args.distributed_workers)
+    same = libraries_close(MotionPrimitiveLibrary.load(dist.pop("library")),
+                           MotionPrimitiveLibrary.load(single["library"]))
+    log(f"{k}x distributed: {dist['seconds']:.1f} s wall ({dist['learn_seconds']:.1f} s learning); "
+        f"one process: {single['seconds']:.1f} s ({single['learn_seconds']:.1f} s); same library: {same}")
+    return {"factor": k, **dist, "single_seconds": single["seconds"], "single_learn_seconds": single["learn_seconds"],
+            "single_cpu_seconds": single["cpu_seconds"],
+            "single_cores_obtained": round(single["cpu_seconds"] / single["seconds"], 2),
+            "speedup_wall": round(single["seconds"] / dist["seconds"], 3),
+            "speedup_learn": round(single["learn_seconds"] / dist["learn_seconds"], 3), "same_library": same,
+            "tolerance": "mplib.libraries_close defaults (rtol 1e-6, atol 1e-9)"}
 
 
 # ------------------------------------------------------------------------------------------------ driver
@@ -242,6 +296,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="set OPENBLAS/OMP/MKL_NUM_THREADS=N in the child [default: inherit]")
     parser.add_argument("--profile", type=int, default=None, metavar="FACTOR",
                         help="also profile learning of FACTOR× the data with tracemalloc (in-process)")
+    parser.add_argument("--distributed-factor", type=int, default=16, metavar="K",
+                        help="also learn K× the data (K files) on a local Dask cluster; 0: skip [default: 16]")
+    parser.add_argument("--distributed-workers", type=int, default=2, metavar="N",
+                        help="workers of that cluster [default: 2]")
     args = parser.parse_args(argv)
     if any(k < 1 for k in args.factors):
         parser.error("factors must be >= 1")
@@ -268,6 +326,11 @@ def main(argv: list[str] | None = None) -> int:
             log(f"{k}x: {res['n_states']} states, {res['seconds']:.1f} s wall ({res['learn_seconds']:.1f} s "
                 f"learning), peak RSS {res['peak_rss_mib']:.0f} MiB")
             path.unlink()
+        distributed = None
+        if args.distributed_factor:
+            distributed = distributed_run(tracks, args, Path(tmp), runs)
+        for r in runs:
+            r.pop("library", None)  # a temporary file
     target_states = states_1x / hours * PAPER_HOURS
     n = [r["n_states"] for r in runs]
     wall = fit_scaling(n, [r["seconds"] for r in runs], [r["peak_rss_mib"] for r in runs], target_states)
@@ -308,6 +371,8 @@ def main(argv: list[str] | None = None) -> int:
                      "command": "python -m mplib.cli learn LOG.csv.gz -o LIB --json --quiet --seed S "
                                 "--primitives M"},
     }
+    if distributed is not None:
+        payload["distributed"] = distributed
     if args.profile is not None:
         log(f"profiling {args.profile}x in-process with tracemalloc")
         payload["profile"] = profile_memory(replicate(tracks, args.profile, args.seed,
@@ -328,6 +393,11 @@ def main(argv: list[str] | None = None) -> int:
           f"peak RSS ~{ex['peak_rss_gib']} GiB")
     print(f"targets: bundled < {TARGET_SECONDS_1X:g} s: {payload['targets']['bundled_met']}; "
           f"81 h < {TARGET_RSS_GIB_81H:g} GiB: {payload['targets']['rss_81h_met']}")
+    if "distributed" in payload:
+        d = payload["distributed"]
+        print(f"distributed {d['factor']}x on {d['workers']} workers ({d['n_partitions']} partitions): "
+              f"{d['seconds']:.1f} s wall ({d['learn_seconds']:.1f} s learning) against {d['single_seconds']:.1f} s "
+              f"({d['single_learn_seconds']:.1f} s) in one process; same library: {d['same_library']}")
     if "profile" in payload:
         print(json.dumps(payload["profile"], indent=1))
     return 0

@@ -1,8 +1,11 @@
 """Planning time per decision of PrimitivePlanner on highway-v0 traffic.
 
 Drives a few seeded highway-v0 episodes (library: ``mplib.bundled_library()`` unless ``--library``) in
-closed loop and times every ``plan()`` call (snapshot included). Prints plan_ms_p50, plan_ms_p99 and the
-number of decisions (one JSON object with --json).
+closed loop and times every ``plan()`` call (snapshot included), wall clock and CPU (``time.process_time``:
+less sensitive to other processes on a shared machine). The planner uses the scenario's preset with the IDM
+prediction and the RSS check (the defaults); ``--prediction constant_speed`` and ``--no-rss`` time the older
+variants. Prints plan_ms_p50, plan_ms_p99, their CPU counterparts and the number of decisions (one JSON object
+with --json).
 """
 
 from __future__ import annotations
@@ -24,27 +27,32 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of driving per episode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--library", default=None, help="library JSON (default: mplib.bundled_library())")
+    parser.add_argument("--prediction", default="idm", choices=("idm", "constant_speed"))
+    parser.add_argument("--no-rss", action="store_true", help="time the planner without the RSS check")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     from mplib import MotionPrimitiveLibrary, bundled_library
-    from planner import PlannerConfig, PrimitivePlanner, WorldState
+    from planner import PlannerConfig, PrimitivePlanner
     from sim import TrajectoryDriver
 
-    cfg = PlannerConfig.for_env(args.env)  # what `mplib evaluate` uses on that scenario
+    cfg = PlannerConfig.for_env(args.env).with_overrides(  # what `mplib evaluate` uses on that scenario
+        {"prediction": args.prediction, "rss": not args.no_rss})
     library = bundled_library() if args.library is None else MotionPrimitiveLibrary.load(args.library)
     planner = PrimitivePlanner(library, cfg)
     driver = TrajectoryDriver(args.env)
     times: list[float] = []
+    cpu: list[float] = []
     edges: list[int] = []
     for ep in range(args.episodes):
         driver.reset(seed=args.seed + ep)
         planner.reset()
         while driver.time < args.duration - 1e-9:
-            t0 = time.perf_counter()
-            state = WorldState.from_driver(driver)
+            t0, c0 = time.perf_counter(), time.process_time()
+            state = driver.world_state()
             traj = planner.plan(state)
             times.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.process_time() - c0) * 1e3)
             edges.append(planner.info.edges)
             res = driver.follow(traj, cfg.replan_period_s)
             if res.crashed or res.terminated or res.truncated:
@@ -55,6 +63,10 @@ def main() -> int:
         "plan_ms_p50": float(np.percentile(times, 50)),
         "plan_ms_p99": float(np.percentile(times, 99)),
         "plan_ms_mean": float(np.mean(times)),
+        "plan_cpu_ms_p50": float(np.percentile(cpu, 50)),
+        "plan_cpu_ms_p99": float(np.percentile(cpu, 99)),
+        "prediction": args.prediction,
+        "rss": not args.no_rss,
         "decisions": len(times),
         "library": "bundled" if args.library is None else args.library,
         "edges_mean": float(np.mean(edges)),

@@ -6,21 +6,22 @@ The project's main pipeline in one command:
    (:func:`mplib.learn`, method ``probs``) and save them as ``library.json``;
 2. evaluate the ``primitives`` planner (:class:`planner.PrimitivePlanner` with that library) against the
    ``idm`` (highway-env's IDM/MOBIL driving the ego) and ``idle`` (constant speed in lane) baselines on each
-   scenario with :func:`planner.evaluate` (seeded episodes: episode k uses seed ``--seed + k``);
+   scenario with :func:`sim.evaluate` (seeded episodes: episode k uses seed ``--seed + k``);
 3. write, into ``--out``:
 
    - ``results.md`` (table of the metrics per env × policy) and ``results.json`` (the full summaries);
    - ``outcomes.png`` (collision, success and mean speed per env and policy) and ``comfort.png``
      (distributions of lateral acceleration, jerk and speed change of the ego vs the NGSIM drivers);
    - a GIF (``--video``, default ``OUT/highway.gif``) of the first highway-fast-v0 ``primitives`` episode
-     with each plan drawn;
+     with each plan drawn, a legend (ego, others, plan) and a caption (env, seed, ego speed) on every frame;
    - ``config.json``: resolved arguments, seeds, episode counts and versions.
 
 Episodes. ``--episodes`` (default 3) per env and policy, except highway-v0 (15 Hz simulation, about
 5 simulated steps per second of wall time): at most 2 episodes, each capped at ``--highway-v0-seconds``
 (default 15 s of its 40 s). ``--quick`` is a smoke run: 1 episode per env and policy, every episode
-capped at 5 s, a short GIF. With the defaults the script runs in about 4 minutes on 2 cores
-(``--jobs 2`` evaluations in parallel).
+capped at 5 s, a short GIF. With the defaults the script ran in 31 s of wall time on the 2-core x86-64
+development box (``--jobs 2`` evaluations in parallel; December 2026). An episode stopped by that cap
+neither succeeded nor failed: ``results.md`` marks its success as n/a.
 
 Usage: python experiments/learn_then_plan.py [--out DIR] [--seed S] [--episodes N] [--envs E [E ...]]
        [--video PATH] [--jobs J] [--quick]
@@ -101,16 +102,69 @@ def learn_library(out: Path, seed: int) -> tuple[Any, dict[str, Any]]:
     return library, info
 
 
+def capped(episode: dict[str, Any]) -> bool:
+    """Whether the script's cap (``max_episode_s``) ended an episode (set by :func:`_run_one`)."""
+    return bool(episode["capped"])
+
+
+def mark_capped(result: dict[str, Any], max_episode_s: float) -> None:
+    """Flag each episode that ran into the script's cap before the env's own time limit ended it.
+
+    Such an episode neither succeeded nor failed: it ran without a crash until the script stopped it.
+    """
+    from sim import SCENARIOS
+
+    limit = SCENARIOS[result["env"]].time_limit_s
+    for e in result["per_episode"]:
+        e["capped"] = bool(max_episode_s < limit - 1e-9 and not e["crashed"] and not e["offroad"]
+                           and e["duration_s"] >= max_episode_s - 1e-6)
+
+
+def record_video(env: str, library: Any, seed: int, max_episode_s: float, path: Path) -> Path:
+    """Drive one ``primitives`` episode (seed ``seed``, as episode 0 of the evaluation) and write it as a GIF.
+
+    Every frame shows the current plan, the legend (ego, others, plan) and the caption
+    ``env · seed S · v m/s`` with the ego's speed at that frame.
+    """
+    from sim import EpisodeRunner, save_video
+
+    runner = EpisodeRunner(env, "primitives", library, max_episode_s=max_episode_s, render=True)
+    try:
+        driver = runner.driver
+        driver.reset(seed=seed)
+        runner.planner.reset()
+        frames: list[Any] = []
+        captions: list[str] = []
+        while driver.time < runner.limit - 1e-9:
+            plan = runner.planner.plan(driver.world_state())
+            res = driver.follow(plan, runner.period, record_frames=True)
+            frames.extend(res.frames or [])
+            captions.extend(f"{env} · seed {seed} · {v:.1f} m/s" for v in res.executed[1:, 4])
+            if res.crashed or res.terminated or res.truncated:
+                break
+        return save_video(path, frames, fps=float(driver.simulation_frequency), captions=captions)
+    finally:
+        runner.close()
+
+
 def _run_one(job: dict[str, Any]) -> dict[str, Any]:
-    """Worker: one env × policy evaluation (loads the saved library; returns the summary with samples)."""
+    """Worker: one env × policy evaluation (loads the saved library; returns the summary with samples).
+
+    With ``job["video"]`` it also records episode 0 again, with captions, as that GIF (seeded: the same
+    episode).
+    """
     warnings.filterwarnings("ignore")
     from mplib import MotionPrimitiveLibrary
     from sim import evaluate
 
     lib = MotionPrimitiveLibrary.load(job["library"]) if job["policy"] == "primitives" else None
     t0 = time.perf_counter()
-    r = evaluate(job["env"], job["policy"], lib, episodes=job["episodes"], seed=job["seed"], video=job["video"],
+    r = evaluate(job["env"], job["policy"], lib, episodes=job["episodes"], seed=job["seed"], video=None,
                  progress=False, max_episode_s=job["max_episode_s"], keep_samples=True)
+    if job["video"]:
+        record_video(job["env"], lib, job["seed"], job["max_episode_s"], Path(job["video"]))
+    mark_capped(r, job["max_episode_s"])
+    r["n_capped"] = sum(capped(e) for e in r["per_episode"])
     r["wall_s"] = time.perf_counter() - t0
     return r
 
@@ -159,19 +213,35 @@ def markdown_table(results: list[dict[str, Any]], library_name: str) -> str:
     head = "| env | policy | episodes | " + " | ".join(c[1] for c in COLUMNS) + " |"
     rule = "|" + "---|" * (3 + len(COLUMNS))
     rows = [f"Library: {library_name}. Seeds: episode k of each row uses seed `seed + k`. Success: the episode "
-            "ended by the env's own time limit or arrival without a crash (episodes cut short by the script's "
-            "cap, as in --quick and for highway-v0, count as no success).", "", head, rule]
+            "ended by the env's own time limit or arrival without a crash, over the episodes that were not cut "
+            "short by the script's cap (as in --quick and for highway-v0); n/a when every episode was capped, "
+            "and the number of capped episodes is given where some were.", "", head, rule]
     for r in results:
         cells = []
         for key, _, fmt in COLUMNS:
             v = r.get(key)
+            if key == "success_rate":
+                cells.append(success_cell(r))
+                continue
             cells.append("—" if v is None else fmt.format(v))
         rows.append(f"| {r['env']} | {r['policy']} | {r['episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
 
 
+def success_cell(r: dict[str, Any]) -> str:
+    """Success over the uncapped episodes of a row: ``"67%"``, ``"50% (1 capped)"`` or ``"n/a (2 capped)"``."""
+    eps = r["per_episode"]
+    free = [e for e in eps if not capped(e)]
+    n_cap = len(eps) - len(free)
+    if not free:
+        return f"n/a ({n_cap} capped)"
+    rate = sum(e["success"] for e in free) / len(free)
+    return f"{rate:.0%}" + (f" ({n_cap} capped)" if n_cap else "")
+
+
 def plot_outcomes(results: list[dict[str, Any]], path: Path) -> None:
-    """Bars of collision rate, success rate and mean speed per env and policy."""
+    """Bars of collision rate, success rate (uncapped episodes; n/a when all capped) and mean speed, per env and
+    policy, with the number of episodes of each bar under it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -186,19 +256,37 @@ def plot_outcomes(results: list[dict[str, Any]], path: Path) -> None:
                                               ("success_rate", "success rate [%]", 100.0),
                                               ("mean_speed_mps", "mean speed [m/s]", 1.0)), strict=True):
         for j, pol in enumerate(POLICIES):
-            vals = [scale * float(by[(e, pol)][key]) if (e, pol) in by else np.nan for e in envs]
+            vals = []
+            for e in envs:
+                r = by.get((e, pol))
+                if r is None:
+                    vals.append(np.nan)
+                elif key == "success_rate":
+                    free = [ep for ep in r["per_episode"] if not capped(ep)]
+                    vals.append(scale * sum(ep["success"] for ep in free) / len(free) if free else np.nan)
+                else:
+                    vals.append(scale * float(r[key]))
             bars = ax.bar(x + (j - 1) * width, vals, width, label=pol, color=COLOURS[pol])
-            ax.bar_label(bars, fmt="%.0f" if scale > 1 else "%.1f", fontsize=7, padding=1)
-        ax.set_xticks(x, [e.replace("-v0", "") for e in envs], rotation=20, fontsize=9)
+            ax.bar_label(bars, labels=["" if not np.isfinite(v) else (f"{v:.0f}" if scale > 1 else f"{v:.1f}")
+                                       for v in vals], fontsize=7, padding=1)
+            for xi, e, v in zip(x, envs, vals, strict=True):
+                if (e, pol) in by and not np.isfinite(v):  # every episode capped: no success rate to show
+                    ax.text(xi + (j - 1) * width, 1.0, "n/a", rotation=90, fontsize=7, ha="center", va="bottom")
+        ticks = []
+        for e in envs:  # episodes per bar under each scenario (the same for every policy of a scenario)
+            counts = sorted({by[(e, pol)]["episodes"] for pol in POLICIES if (e, pol) in by})
+            ticks.append(f"{e.replace('-v0', '')}\nn={'/'.join(map(str, counts))}")
+        ax.set_xticks(x, ticks, fontsize=9)
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
         if scale > 1:
             ax.set_ylim(0, 115)
-    eps = ", ".join(f"{e.replace('-v0', '')}: {by[(e, 'primitives')]['episodes']}" for e in envs
-                    if (e, "primitives") in by)
-    axes[0].legend(loc="upper left", fontsize=8)
-    fig.suptitle(f"Closed-loop outcomes per scenario and policy (episodes per bar: {eps})", fontsize=11)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", ncol=len(POLICIES), fontsize=8)
+    fig.suptitle("Closed-loop outcomes per scenario and policy (n = episodes per bar)\n"
+                 "success over the episodes not cut short by the script's cap; n/a where all were", fontsize=10,
+                 x=0.4)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -19,11 +19,19 @@ tracks (:func:`mplib.split_tracks`) and scores each library on the held-out rest
 (:func:`mplib.score_library`: every segment reconstructed by its most likely primitive retargeted to the
 segment's own start, goal and duration; Eq. 19-20 deviations against the shape-free point attractor).
 
+Methods compared (:data:`METHODS`): Probs with the default model (fixed shapes, AR(1) residuals), Probs with
+shape families (Lioutikov et al. 2017), Probs with mplib 0.2's i.i.d. fixed-shape model, EM-GMM, and PELT on
+[Δθ, v] with its penalty chosen by BIC on the training split (:class:`mplib.PELTSegmenter`). The held-out part
+also gives Table 1 on the held-out tracks (the comma minute moved there), and the lane-change integrity on US-101:
+lane changes found from positions (lateral move across the road ≥ 2.5 m), the share whose 10-90 % core lies in one
+segment. The sweeps give n2 against p_c, the proposals, and the library size M by held-out likelihood and BIC.
+
 Writes into ``--out``: ``table1.md``, ``table1.json``, ``fig3_*.png``, ``generalisation.md``,
-``generalisation.json`` and ``config.json`` (the resolved configuration). Progress goes to stderr.
+``generalisation.json``, ``sweeps.md``, ``sweeps.json`` and ``config.json`` (the resolved configuration).
+Progress goes to stderr.
 
 Usage: python experiments/segmentation_table.py [--out DIR] [--seed S] [--primitives M]
-       [--test-fraction F] [--quick]
+       [--test-fraction F] [--quick] [--no-sweeps]
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ import numpy as np
 from mplib import (
     CutConfig,
     DataError,
+    PELTSegmenter,
     SegmenterConfig,
     Track,
     TrackSegmentation,
@@ -59,7 +68,22 @@ from mplib import (
 TURN_MIN_RAD = math.radians(45.0)  # [rad] a type-1 track turns by at least this much overall
 TYPE1 = "Type 1: low speed with sharp turns"
 TYPE2 = "Type 2: high speed with direction corrections"
+COMMA = "the comma2k19 I-280 minute (part of type 2)"
 QUICK_TRACKS = 160  # tracks in --quick mode
+LANE_SHIFT_M = 2.5  # [m] a lane change moves the lateral offset across the road by at least this much
+LANE_CORE = (0.1, 0.9)  # share of the lateral move that delimits a lane change's core
+LANE_CORE_MAX_S = 10.0  # [s] longest core counted as a lane change (slower drifts are not lane changes)
+LANE_PIVOT_M = 0.5  # [m] hysteresis of the turning points of the lateral offset
+
+#: The compared methods: key -> (label, SegmenterConfig overrides or None for the baselines).
+METHODS: dict[str, tuple[str, dict[str, Any] | None]] = {
+    "probs": ("Probs", {}),
+    "probs_family": ("Probs, shape families (Lioutikov 2017)", {"likelihood": "family"}),
+    "probs_iid": ("Probs, fixed shapes, i.i.d. residuals (mplib 0.2)", {"likelihood": "fixed",
+                                                                          "residual_corr": 0.0}),
+    "emgmm": ("EM-GMM (its own label-change cuts)", None),
+    "pelt": ("PELT on [Δθ, v], penalty by BIC on the dev split", None),
+}
 
 
 def log(msg: str) -> None:
@@ -111,12 +135,19 @@ def quick_subset(tracks: Sequence[Track], n: int, seed: int | None) -> list[Trac
 
 
 # ------------------------------------------------------------------------------------------------ learning
-def learn_both(tracks: Sequence[Track], n_primitives: int, seed: int | None) -> dict[str, Any]:
-    """Fit Probs and EM-GMM on ``tracks``; returns {"probs": seg, "emgmm": seg, "seconds": {...}}."""
+def learn_methods(tracks: Sequence[Track], n_primitives: int, seed: int | None,
+                  methods: Sequence[str] = tuple(METHODS)) -> dict[str, Any]:
+    """Fit every method of ``methods`` on ``tracks``; returns {method: fitted segmenter, "seconds": {...}}."""
     out: dict[str, Any] = {"seconds": {}}
-    for method in ("probs", "emgmm"):
+    for method in methods:
         t0 = time.perf_counter()
-        _, seg = learn(tracks, method=method, n_primitives=n_primitives, seed=seed)
+        overrides = METHODS[method][1]
+        if method == "pelt":
+            seg: Any = PELTSegmenter(n_primitives, seed=seed).fit(tracks)
+        elif overrides is None:
+            _, seg = learn(tracks, method=method, n_primitives=n_primitives, seed=seed)
+        else:
+            _, seg = learn(tracks, n_primitives=n_primitives, seed=seed, config=SegmenterConfig(**overrides))
         out[method] = seg
         out["seconds"][method] = round(time.perf_counter() - t0, 2)
         log(f"  {method}: learned {n_primitives} primitives on {len(tracks)} tracks in "
@@ -124,11 +155,94 @@ def learn_both(tracks: Sequence[Track], n_primitives: int, seed: int | None) -> 
     return out
 
 
+def learn_both(tracks: Sequence[Track], n_primitives: int, seed: int | None) -> dict[str, Any]:
+    """Fit Probs and EM-GMM on ``tracks``; returns {"probs": seg, "emgmm": seg, "seconds": {...}}."""
+    return learn_methods(tracks, n_primitives, seed, ("probs", "emgmm"))
+
+
+def own_segmentation(method: str, seg: Any, tracks: Sequence[Track]) -> tuple[list[TrackSegmentation],
+                                                                                 list[Any] | None]:
+    """A method's segmentation of new tracks and the candidate cuts its log-likelihood is computed on.
+
+    Probs segments under its library (MAP over the initial cut points); EM-GMM and PELT cut by their own
+    rule, and their libraries label (and score) those segments.
+    """
+    if method in ("emgmm", "pelt"):
+        segs = seg.segment(tracks)
+        return segs, [s.cuts for s in segs]
+    return segment_with_library(seg.library_, tracks), None
+
+
+# ------------------------------------------------------------------------------------------------ lane changes
+def road_direction(tracks: Sequence[Track]) -> np.ndarray:
+    """Unit vector of the mean travel direction of ``tracks`` (the axis of a straight freeway)."""
+    d = np.zeros(2)
+    for t in tracks:
+        d += np.array([t.x[-1] - t.x[0], t.y[-1] - t.y[0]])
+    return d / max(float(np.linalg.norm(d)), 1e-12)
+
+
+def lane_changes(track: Track, direction: np.ndarray) -> list[tuple[int, int, float]]:
+    """Lane changes of a track from its positions: (core start, core end, lateral move [m]).
+
+    The lateral offset across ``direction`` (lightly smoothed, 1.1 s Savitzky-Golay) is cut at its turning
+    points (0.5 m hysteresis); a monotone leg that moves by at least 2.5 m is a lane change, and its core runs
+    from 10% to 90% of the move (at most 10 s).
+    """
+    from scipy.signal import savgol_filter
+
+    lat = -direction[1] * (track.x - track.x[0]) + direction[0] * (track.y - track.y[0])
+    win = min(11, len(lat) - (1 - len(lat) % 2))
+    if win >= 5:
+        lat = savgol_filter(lat, win, 2)
+    piv, cur, trend = [0], 0, 0
+    for i in range(1, len(lat)):
+        if trend >= 0 and lat[i] >= lat[cur] or trend <= 0 and lat[i] <= lat[cur]:
+            cur = i
+            if trend == 0 and abs(lat[cur] - lat[piv[-1]]) >= LANE_PIVOT_M:
+                trend = 1 if lat[cur] > lat[piv[-1]] else -1
+        if trend == 1 and lat[cur] - lat[i] >= LANE_PIVOT_M or trend == -1 and lat[i] - lat[cur] >= LANE_PIVOT_M:
+            piv.append(cur)
+            cur, trend = i, -trend
+    if piv[-1] != len(lat) - 1:
+        piv.append(len(lat) - 1)
+    out = []
+    for a, b in zip(piv[:-1], piv[1:], strict=True):
+        move = float(lat[b] - lat[a])
+        if abs(move) < LANE_SHIFT_M:
+            continue
+        rel = (lat[a:b + 1] - lat[a]) / move
+        c0, c1 = a + int(np.argmax(rel >= LANE_CORE[0])), a + int(np.argmax(rel >= LANE_CORE[1]))
+        if c1 > c0 and (c1 - c0) * track.dt <= LANE_CORE_MAX_S:
+            out.append((c0, c1, move))
+    return out
+
+
+def lane_change_integrity(tracks: Sequence[Track], segs: Sequence[TrackSegmentation],
+                          direction: np.ndarray) -> dict[str, Any]:
+    """Share of lane changes whose core (10-90% of the lateral move) lies within one segment."""
+    by_key = {s.key: s for s in segs}
+    counts, inits = [], []
+    for t in tracks:
+        s = by_key[t.key]
+        for c0, c1, _ in lane_changes(t, direction):
+            counts.append(int(np.sum((s.bounds[:, 1] > c0) & (s.bounds[:, 0] < c1))))
+            inits.append(int(np.sum((s.initial_cuts > c0) & (s.initial_cuts < c1))))
+    c = np.asarray(counts, dtype=float)
+    n = len(c)
+    return {"n_lane_changes": n, "share_one_segment": float(np.mean(c == 1)) if n else float("nan"),
+            "mean_segments": float(c.mean()) if n else float("nan"),
+            "mean_candidate_cuts_in_core": float(np.mean(inits)) if n else float("nan"),
+            "mean_active_cuts_in_core": float(np.mean(c - 1)) if n else float("nan")}
+
+
 def table1_rows(tracks: Sequence[Track], probs: Sequence[TrackSegmentation],
-                emgmm: Sequence[TrackSegmentation]) -> list[dict[str, Any]]:
-    """Cut-point counts per type; ``probs``/``emgmm`` are the training segmentations of ``tracks``."""
+                emgmm: Sequence[TrackSegmentation],
+                others: dict[str, Sequence[TrackSegmentation]] | None = None) -> list[dict[str, Any]]:
+    """Cut-point counts per type; ``probs``/``emgmm``/``others`` are the training segmentations of ``tracks``."""
     by_key_p = {s.key: s for s in probs}
     by_key_e = {s.key: s for s in emgmm}
+    by_key_o = {m: {s.key: s for s in segs} for m, segs in (others or {}).items()}
     rows = []
     for name, members in track_types(tracks).items():
         dur = float(sum(t.duration for t in members))
@@ -148,6 +262,7 @@ def table1_rows(tracks: Sequence[Track], probs: Sequence[TrackSegmentation],
             "n1_per_10s": round(10.0 * n1 / max(dur, 1e-9), 2),
             "n2_probs_per_10s": round(10.0 * n2p / max(dur, 1e-9), 2),
             "n2_emgmm_per_10s": round(10.0 * n2e / max(dur, 1e-9), 2),
+            **{f"n2_{m}": int(sum(bk[t.key].n2 for t in members)) for m, bk in by_key_o.items()},
         })
     return rows
 
@@ -166,6 +281,13 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         lines.append(f"| {r['type']} | {r['n_tracks']} | {r['duration_s']:.1f} | {r['mean_speed_mps']:.1f} "
                      f"| {r['n1']} | {r['n2_probs']} | {r['n2_emgmm']} | {r['n1_per_10s']:.2f} "
                      f"| {r['n2_probs_per_10s']:.2f} | {r['n2_emgmm_per_10s']:.2f} |")
+    extra = [k[3:] for k in (rows[0] if rows else {}) if k.startswith("n2_") and k[3:] in METHODS
+             and k[3:] not in ("probs", "emgmm")]
+    if extra:
+        lines += ["", "| Type | n1 | " + " | ".join(f"n2 ({METHODS[m][0]})" for m in extra) + " |",
+                  "| --- | ---: | " + " | ".join("---:" for _ in extra) + " |"]
+        lines += [f"| {r['type']} | {r['n1']} | " + " | ".join(f"{r[f'n2_{m}']}" for m in extra) + " |"
+                  for r in rows]
     lines += [
         "",
         "*n1*: initial cut points, the robust zero crossings of the course deviation Δθ (Savitzky-Golay "
@@ -174,8 +296,9 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         "final segmentation, summed over the type's tracks. *Probs*: probabilistic segmentation (EM over the "
         "initial cut points, MAP decoding), which can only deactivate initial cuts (n2 ≤ n1). *EM-GMM*: a "
         "Gaussian mixture on the per-point features [Δθ(t), v(t)], cut wherever the most likely component "
-        "changes (it ignores the initial cuts). "
-        f"Both learned on {settings['scope']} {settings['n_tracks']} bundled tracks "
+        "changes (it ignores the initial cuts). PELT: exact penalised change in mean of the scaled [Δθ, v], "
+        "penalty by BIC on the same tracks (it also ignores the initial cuts). "
+        f"All learned on {settings['scope']} {settings['n_tracks']} bundled tracks "
         f"({settings['hours']:.2f} h; NGSIM US-101, Lankershim, Peachtree and the comma2k19 I-280 minute) "
         f"with M = {settings['n_primitives']} "
         f"primitives / components, seed {settings['seed']}, p_c = {settings['p_c']}, max span "
@@ -337,38 +460,86 @@ SCORE_KEYS = ("n_segments", "d_pos_m", "d_pos_p95_m", "d_vel_mps", "d_pos_shapef
               "d_pos_p95_shapefree_m", "d_vel_shapefree_mps", "d_pos_ratio", "loglik_per_point", "n1", "n2")
 
 
+def _types_with_comma(tracks: Sequence[Track]) -> dict[str, list[Track]]:
+    types = track_types(tracks)
+    types[COMMA] = [t for t in tracks if t.location.startswith("comma2k19")]
+    return types
+
+
+def heldout_table1(tracks: Sequence[Track], segs: dict[str, Sequence[TrackSegmentation]]) -> list[dict[str, Any]]:
+    """n1 and n2 per type (and the comma minute alone) of held-out tracks, for every method."""
+    n1_by_key = {s.key: s.n1 for s in segs["probs"]}
+    rows = []
+    for name, members in _types_with_comma(tracks).items():
+        n1 = int(sum(n1_by_key[t.key] for t in members))
+        row: dict[str, Any] = {"type": name, "n_tracks": len(members), "n1": n1}
+        for m, ss in segs.items():
+            by_key = {s.key: s for s in ss}
+            n2 = int(sum(by_key[t.key].n2 for t in members))
+            row[f"n2_{m}"] = n2
+            row[f"n2/n1_{m}"] = round(n2 / n1, 3) if n1 else float("nan")
+        rows.append(row)
+    return rows
+
+
 def generalisation(tracks: Sequence[Track], test_fraction: float, n_primitives: int,
-                   seed: int | None) -> dict[str, Any]:
-    """Learn both methods on a seeded stratified split and score them on the held-out tracks."""
+                   seed: int | None, methods: Sequence[str] = tuple(METHODS)) -> dict[str, Any]:
+    """Learn every method on a seeded stratified split and score it on the held-out tracks.
+
+    The comma2k19 minute is one track, which the stratified split always keeps for training; it is moved to
+    the held-out side so that its n2/n1 is a held-out figure too.
+    """
     train, test = split_tracks(tracks, test_fraction, seed)
+    test = test + [t for t in train if t.location.startswith("comma2k19")]
+    train = [t for t in train if not t.location.startswith("comma2k19")]
     log(f"generalisation: {len(train)} training / {len(test)} held-out tracks")
-    fits = learn_both(train, n_primitives, seed)
+    fits = learn_methods(train, n_primitives, seed, methods)
     rows: dict[str, dict[str, Any]] = {}
+    segmentations: dict[str, list[TrackSegmentation]] = {}
     t0 = time.perf_counter()
-    rows["probs"] = score_library(fits["probs"].library_, test)
-    # the same scoring for both: MAP segmentation of the held-out tracks under each library
-    rows["emgmm"] = score_library(fits["emgmm"].library_, test)
-    # and EM-GMM with its own per-point label-change segmentation of the held-out tracks
-    rows["emgmm_own_cuts"] = score_library(fits["emgmm"].library_, test, fits["emgmm"].segment(test))
+    for m in methods:
+        segs, cuts = own_segmentation(m, fits[m], test)
+        key = "emgmm_own_cuts" if m == "emgmm" else m
+        rows[key] = score_library(fits[m].library_, test, segs, candidate_cuts=cuts)
+        segmentations[key] = segs
+        if m == "emgmm":  # and EM-GMM's library under the same MAP segmentation as Probs
+            segmentations["emgmm"] = segment_with_library(fits[m].library_, test)
+            rows["emgmm"] = score_library(fits[m].library_, test, segmentations["emgmm"])
     log(f"  scored in {time.perf_counter() - t0:.1f} s")
-    methods = {k: {kk: v[kk] for kk in SCORE_KEYS} for k, v in rows.items()}
+    methods_out = {k: {kk: v[kk] for kk in SCORE_KEYS} for k, v in rows.items()}
     dt_by_key = {t.key: t.dt for t in test}
-    segmentations = {"probs": segment_with_library(fits["probs"].library_, test),
-                     "emgmm": segment_with_library(fits["emgmm"].library_, test),
-                     "emgmm_own_cuts": fits["emgmm"].segment(test)}
     for k, segs in segmentations.items():  # score_library skips segments of fewer than 3 samples
         durs = np.concatenate([(s.bounds[:, 1] - s.bounds[:, 0]) * dt_by_key[s.key] for s in segs])
-        methods[k]["n_segments_all"] = int(durs.size)
-        methods[k]["median_segment_s"] = round(float(np.median(durs)), 3)
+        methods_out[k]["n_segments_all"] = int(durs.size)
+        methods_out[k]["median_segment_s"] = round(float(np.median(durs)), 3)
+    us_test = [t for t in test if t.location.startswith("USA_US101")]
+    us_all = [t for t in tracks if t.location.startswith("USA_US101")]
+    direction = road_direction(us_all) if us_all else np.array([1.0, 0.0])
+    lanes: dict[str, Any] = {}
+    for k, segs in segmentations.items():
+        if us_test:
+            lanes[k] = lane_change_integrity(us_test, segs, direction)
+    lanes_all: dict[str, Any] = {}
+    for m in methods:  # every US-101 track, segmented by the library learned on the training split
+        if us_all:
+            key = "emgmm_own_cuts" if m == "emgmm" else m
+            lanes_all[key] = lane_change_integrity(us_all, own_segmentation(m, fits[m], us_all)[0], direction)
+    probs = methods_out.get("probs", {})
     return {"n_train": len(train), "n_test": len(test), "test_fraction": test_fraction, "seed": seed,
-            "n_primitives": n_primitives, "train_seconds": fits["seconds"], "methods": methods,
-            "target": {"d_pos_ratio_probs_max": 0.5,
-                       "met": bool(rows["probs"]["d_pos_ratio"] <= 0.5)}}
+            "n_primitives": n_primitives, "train_seconds": fits["seconds"], "methods": methods_out,
+            "table1_heldout": heldout_table1(test, segmentations) if "probs" in segmentations else [],
+            "lane_changes_heldout": lanes, "lane_changes_all_us101": lanes_all,
+            "descriptions": {m: fits[m].library_.describe() for m in methods},
+            "target": {"d_pos_ratio_probs_max": 0.45,
+                       "met": bool(probs.get("d_pos_ratio", math.inf) <= 0.45)}}
+
+
+METHOD_LABELS = {"probs": "Probs", "probs_family": METHODS["probs_family"][0], "probs_iid": METHODS["probs_iid"][0],
+                 "emgmm": "EM-GMM (MAP segmentation under its library)",
+                 "emgmm_own_cuts": "EM-GMM (its own label-change cuts)", "pelt": METHODS["pelt"][0]}
 
 
 def generalisation_markdown(res: dict[str, Any]) -> str:
-    label = {"probs": "Probs", "emgmm": "EM-GMM (MAP segmentation under its library)",
-             "emgmm_own_cuts": "EM-GMM (its own label-change cuts)"}
     lines = [
         "# Generalisation: held-out reconstruction",
         "",
@@ -378,7 +549,7 @@ def generalisation_markdown(res: dict[str, Any]) -> str:
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for key, r in res["methods"].items():
-        lines.append(f"| {label[key]} | {r['n_segments']} / {r['n_segments_all']} "
+        lines.append(f"| {METHOD_LABELS.get(key, key)} | {r['n_segments']} / {r['n_segments_all']} "
                      f"| {r['median_segment_s']:.2f} | {r['d_pos_m']:.3f} | {r['d_pos_p95_m']:.3f} "
                      f"| {r['d_vel_mps']:.3f} | {r['d_pos_shapefree_m']:.3f} "
                      f"| {r['d_pos_p95_shapefree_m']:.3f} | {r['d_vel_shapefree_mps']:.3f} "
@@ -388,19 +559,89 @@ def generalisation_markdown(res: dict[str, Any]) -> str:
         "",
         f"Learned on {res['n_train']} tracks, scored on {res['n_test']} held-out tracks (seeded split "
         f"{1 - res['test_fraction']:.2f}/{res['test_fraction']:.2f}, stratified by location, "
-        f"seed {res['seed']}), "
+        f"seed {res['seed']}; the comma2k19 minute moved to the held-out side), "
         f"M = {res['n_primitives']}. Each held-out segment is reconstructed by its most likely primitive "
         "retargeted to the segment's own start, goal g and duration T; positions are integrated from heading "
         "and speed. d_pos, d_vel: mean position and velocity-vector errors over a segment's samples "
         "(Eq. 19-20), averaged over the segments of at least 3 samples (p95: 95th percentile over "
         "segments). Shape-free: same g and T with zero forcing term (a critically damped point attractor) "
-        "on the same segments. Log-likelihood per point: "
-        "log Z of the held-out tracks under the library, per sample (the last EM-GMM row shares it with the "
-        "row above since it is a property of the library, not of the segmentation). "
-        f"Target d_pos / shape-free ≤ 0.5 for Probs: {ok} ({res['methods']['probs']['d_pos_ratio']:.2f}).",
+        "on the same segments. Log-likelihood per point: log Z of the held-out tracks under the library "
+        "(Probs: marginalised over the segmentations of the initial cut points; EM-GMM and PELT: of their own "
+        "cuts, without a segment prior). The log-likelihoods of the i.i.d. and AR(1) residual models are "
+        "densities of the same samples and compare directly. "
+        f"Target d_pos / shape-free ≤ 0.45 for Probs: {ok} ({res['methods']['probs']['d_pos_ratio']:.2f}).",
         "",
     ]
+    if res.get("table1_heldout"):
+        keys = [k for k in res["methods"] if k != "emgmm"]
+        lines += ["# Table 1 on the held-out tracks", "",
+                  "| type | tracks | n1 | " + " | ".join(f"n2 {METHOD_LABELS.get(k, k)}" for k in keys) + " |",
+                  "| --- | ---: | ---: | " + " | ".join("---:" for _ in keys) + " |"]
+        for r in res["table1_heldout"]:
+            cells = " | ".join(f"{r[f'n2_{k}']} ({r[f'n2/n1_{k}']:.2f})" for k in keys)
+            lines.append(f"| {r['type']} | {r['n_tracks']} | {r['n1']} | {cells} |")
+        lines += ["", "n2 (n2/n1). Targets for Probs: n2/n1 ≤ 0.5 on type 1 and ≤ 0.3 on the comma minute.", ""]
+    if res.get("lane_changes_heldout"):
+        lines += ["# Lane-change integrity (US-101)", "",
+                  "| method | held-out lane changes | one segment (held-out) | segments per core | "
+                  "all US-101 lane changes | one segment (all) |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: |"]
+        for k, r in res["lane_changes_heldout"].items():
+            a = res["lane_changes_all_us101"].get(k)
+            tail = f"{a['n_lane_changes']} | {a['share_one_segment']:.0%}" if a else "– | –"
+            lines.append(f"| {METHOD_LABELS.get(k, k)} | {r['n_lane_changes']} | {r['share_one_segment']:.0%} "
+                         f"| {r['mean_segments']:.2f} | {tail} |")
+        lines += ["", f"A lane change: the lateral offset across the road direction moves by ≥ {LANE_SHIFT_M} m; "
+                  "its core runs from 10% to 90% of the move. Segments overlapping the core are counted; target "
+                  "≥ 60% of lane changes as one segment. 'All US-101' segments every US-101 track (training ones "
+                  "included) with the library learned on the training split.", ""]
     return "\n".join(lines)
+
+
+def sweep(tracks: Sequence[Track], test_fraction: float, n_primitives: int, seed: int | None,
+          configs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Learn Probs with each configuration on the training split; held-out n2/n1, log-lik, d_pos, lane changes."""
+    train, test = split_tracks(tracks, test_fraction, seed)
+    us_test = [t for t in test if t.location.startswith("USA_US101")]
+    direction = road_direction([t for t in tracks if t.location.startswith("USA_US101")] or list(tracks))
+    out = []
+    for name, overrides in configs.items():
+        kw = dict(overrides)
+        m = kw.pop("n_primitives", n_primitives)
+        t0 = time.perf_counter()
+        cfg = SegmenterConfig(**({"bic_range": (m,)} | kw))
+        lib, seg = learn(train, n_primitives=None, seed=seed, config=cfg)  # BIC of this single size
+        sec = time.perf_counter() - t0
+        sc = score_library(lib, test)
+        row = {"name": name, "config": overrides, "n_primitives": m, "seconds": round(sec, 1),
+               "n_iter": seg.n_iter_, "bic": seg.bic_[m],
+               "train_n2/n1": round(sum(s.n2 for s in seg.segmentations_) / max(sum(s.n1 for s in seg.segmentations_),
+                                                                                1), 3),
+               "heldout_n2/n1": round(sc["n2"] / max(sc["n1"], 1), 3),
+               "heldout_loglik_per_point": round(sc["loglik_per_point"], 4),
+               "heldout_d_pos_ratio": round(sc["d_pos_ratio"], 3)}
+        if us_test:
+            row["lane_change_one_segment"] = round(
+                lane_change_integrity(us_test, segment_with_library(lib, us_test), direction)["share_one_segment"], 3)
+        out.append(row)
+        log(f"  {name}: {json.dumps(row)}")
+    return out
+
+
+def sweep_markdown(title: str, rows: Sequence[dict[str, Any]], note: str) -> str:
+    lines = [f"# {title}", "", "| run | M | held-out n2/n1 | held-out log-lik / point | held-out d_pos / shape-free "
+             "| lane changes one segment | BIC (training) | EM iterations | seconds |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        lines.append(f"| {r['name']} | {r['n_primitives']} | {r['heldout_n2/n1']:.3f} "
+                     f"| {r['heldout_loglik_per_point']:.3f} | {r['heldout_d_pos_ratio']:.3f} "
+                     f"| {r.get('lane_change_one_segment', float('nan')):.0%} | {r['bic']:.0f} | {r['n_iter']} "
+                     f"| {r['seconds']:.1f} |")
+    return "\n".join(lines + ["", note, ""])
+
+
+PC_VALUES = (0.5, 0.2, 0.1, 0.03, 0.01)
+M_VALUES = (8, 12, 16, 20, 26, 32)
 
 
 # ------------------------------------------------------------------------------------------------ driver
@@ -450,23 +691,28 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
               "type_definitions": {TYPE1: "location USA_Lanker-* and |theta(end) - theta(0)| >= 45 deg",
                                    TYPE2: "location comma2k19* or USA_US101-*"},
               "segmenter_config": seg_cfg.to_dict(),
-              "emgmm": {"n_components": args.primitives, "seed": args.seed, "max_iter": 200,
+              "methods": {k: {"label": v[0], "overrides": v[1]} for k, v in METHODS.items()},
+              "emgmm": {"n_primitives": args.primitives, "seed": args.seed, "max_iter": 200,
                         "covariance_type": "full", "features": "[dtheta(t), v(t)] per point"},
+              "lane_change": {"shift_m": LANE_SHIFT_M, "core": LANE_CORE, "core_max_s": LANE_CORE_MAX_S,
+                              "pivot_hysteresis_m": LANE_PIVOT_M},
               "versions": versions()}
     (out / "config.json").write_text(json.dumps(config, indent=1, default=_json) + "\n")
 
-    log("Table 1: learning Probs and EM-GMM on all tracks")
-    fits = learn_both(tracks, args.primitives, args.seed)
-    rows = table1_rows(tracks, fits["probs"].segmentations_, fits["emgmm"].segmentations_)
+    log("Table 1: learning every method on all tracks")
+    fits = learn_methods(tracks, args.primitives, args.seed)
+    others = {m: fits[m].segmentations_ for m in METHODS if m not in ("probs", "emgmm")}
+    rows = table1_rows(tracks, fits["probs"].segmentations_, fits["emgmm"].segmentations_, others)
     settings = {"cuts": seg_cfg.to_dict()["cuts"], "n_tracks": len(tracks), "hours": hours,
                 "scope": "a seeded --quick subset of" if args.quick else "all",
                 "n_primitives": args.primitives, "seed": args.seed, "p_c": seg_cfg.p_c,
                 "max_span": seg_cfg.max_span, "n_basis": seg_cfg.dmp.n_basis}
     (out / "table1.md").write_text(table1_markdown(rows, settings))
-    t1 = {"rows": rows, "settings": settings, "train_seconds": fits["seconds"],
-          "all_tracks": {"n1": int(sum(s.n1 for s in fits["probs"].segmentations_)),
-                         "n2_probs": int(sum(s.n2 for s in fits["probs"].segmentations_)),
-                         "n2_emgmm": int(sum(s.n2 for s in fits["emgmm"].segmentations_))}}
+    t1: dict[str, Any] = {
+        "rows": rows, "settings": settings, "train_seconds": fits["seconds"],
+        "all_tracks": {"n1": int(sum(s.n1 for s in fits["probs"].segmentations_)),
+                       **{f"n2_{m}": int(sum(s.n2 for s in fits[m].segmentations_)) for m in METHODS}},
+        "descriptions": {m: fits[m].library_.describe() for m in METHODS}}
     (out / "table1.json").write_text(json.dumps(t1, indent=1, default=_json) + "\n")
     log(f"  wrote {out / 'table1.md'}")
 
@@ -487,10 +733,43 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     (out / "generalisation.json").write_text(json.dumps(gen, indent=1, default=_json) + "\n")
     (out / "generalisation.md").write_text(generalisation_markdown(gen))
     log(f"  wrote {out / 'generalisation.md'}")
+
+    sweeps: dict[str, Any] = {}
+    if not args.no_sweeps:
+        log("p_c sweep")
+        pcs = {f"p_c = {pc:g}": {"p_c": pc, "anneal_start": min(0.05, pc)} for pc in PC_VALUES}
+        pcs.update({f"i.i.d. residuals, p_c = {pc:g}": {"p_c": pc, "anneal_start": min(0.05, pc),
+                                                        "residual_corr": 0.0} for pc in (0.5, 0.01)})
+        sweeps["p_c"] = sweep(tracks, args.test_fraction, args.primitives, args.seed, pcs)
+        log("proposals")
+        sweeps["proposals"] = sweep(tracks, args.test_fraction, args.primitives, args.seed, {
+            "none (initial segmentation only)": {"proposal": "none"},
+            "coarsen (merged-span restarts, default)": {"proposal": "coarsen"},
+            "anneal p_c from 0.01": {"proposal": "anneal", "anneal_start": 0.01},
+            "coarsen, 6 restarts": {"proposal": "coarsen", "n_init": 6}})
+        log("library size M")
+        sweeps["M"] = sweep(tracks, args.test_fraction, args.primitives, args.seed,
+                            {f"M = {m}": {"n_primitives": m} for m in M_VALUES})
+        best_m = max(sweeps["M"], key=lambda r: r["heldout_loglik_per_point"])["n_primitives"]
+        bic_m = min(sweeps["M"], key=lambda r: r["bic"])["n_primitives"]
+        sweeps["M_chosen"] = {"heldout_loglik": best_m, "bic": bic_m}
+        text = "\n".join([
+            sweep_markdown("n2 against p_c", sweeps["p_c"],
+                           "Probs (default model) learned on the training split with each p_c; below 0.5 each "
+                           "active cut costs log(p_c / (1 − p_c)) nats. The i.i.d. rows are the mplib 0.2 model."),
+            sweep_markdown("Proposals that escape the pieces optimum", sweeps["proposals"],
+                           "Restarts are compared by their log-likelihood at the target p_c."),
+            sweep_markdown("Library size M", sweeps["M"],
+                           f"Chosen by held-out log-likelihood: M = {best_m}; by BIC on the training split: "
+                           f"M = {bic_m} (range includes 26, the paper's size)."),
+        ])
+        (out / "sweeps.md").write_text(text)
+        (out / "sweeps.json").write_text(json.dumps(sweeps, indent=1, default=_json) + "\n")
+        log(f"  wrote {out / 'sweeps.md'}")
     config["seconds"] = round(time.perf_counter() - started, 1)
     (out / "config.json").write_text(json.dumps(config, indent=1, default=_json) + "\n")
     log(f"done in {config['seconds']:.0f} s")
-    return {"table1": t1, "generalisation": gen, "config": config}
+    return {"table1": t1, "generalisation": gen, "sweeps": sweeps, "config": config}
 
 
 def _fraction(text: str) -> float:
@@ -525,6 +804,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="held-out share of each location's tracks [default: 0.25]")
     p.add_argument("--quick", action="store_true",
                    help=f"use a seeded subset of about {QUICK_TRACKS} tracks (all type-1 tracks kept)")
+    p.add_argument("--no-sweeps", action="store_true",
+                   help="skip the p_c, proposal and library-size sweeps (sweeps.md)")
     return p
 
 

@@ -18,8 +18,11 @@ from mplib.errors import DataError, LibraryFileError, MplibError, NotFittedError
 __version__ = "0.2.0"
 
 if TYPE_CHECKING:
+    from mplib._changepoint import PELTSegmenter
+    from mplib._config import SegmentationParams
     from mplib._conventions import primitive_trajectory, to_kinematic, wrap_angle
     from mplib._cuts import CutConfig, initial_cuts, segment_bounds, segment_coordinates, smooth_heading_rate
+    from mplib._distributed import DaskMapper, file_partitions, learn_files
     from mplib._dmp import (
         DMPBatch,
         DMPConfig,
@@ -53,7 +56,10 @@ _LAZY: dict[str, str] = {
                      "smooth_heading_rate"), "mplib._cuts"),
     **dict.fromkeys(("DMPBatch", "DMPConfig", "deviations", "dmp_caches", "dmp_fit", "dmp_integrate",
                      "dmp_rollout", "dmp_rollout_each", "forcing_scale"), "mplib._dmp"),
+    **dict.fromkeys(("DaskMapper", "file_partitions", "learn_files"), "mplib._distributed"),
     "EMGMMSegmenter": "mplib._emgmm",
+    "PELTSegmenter": "mplib._changepoint",
+    "SegmentationParams": "mplib._config",
     **dict.fromkeys(("find_fig2_segments", "plot_fig2"), "mplib._figures"),
     **dict.fromkeys(("DEFAULT_LIBRARY_FILE", "bundled_library", "learn", "learn_default_library", "split_tracks",
                      "toy_library"),
@@ -72,6 +78,7 @@ __all__ = [
     "DEFAULT_LIBRARY_FILE",
     "DMPBatch",
     "DMPConfig",
+    "DaskMapper",
     "DataError",
     "EMGMMSegmenter",
     "LibraryFileError",
@@ -79,9 +86,11 @@ __all__ = [
     "MotionPrimitiveLibrary",
     "MplibError",
     "NotFittedError",
+    "PELTSegmenter",
     "ParameterError",
     "Primitive",
     "ProbabilisticSegmenter",
+    "SegmentationParams",
     "SegmenterConfig",
     "Track",
     "TrackSegmentation",
@@ -94,11 +103,13 @@ __all__ = [
     "dmp_integrate",
     "dmp_rollout",
     "dmp_rollout_each",
+    "file_partitions",
     "find_fig2_segments",
     "forcing_scale",
     "initial_cuts",
     "learn",
     "learn_default_library",
+    "learn_files",
     "libraries_close",
     "load_logs",
     "make_track",

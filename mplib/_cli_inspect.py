@@ -9,15 +9,19 @@ or resampled and why, and how many initial cut points n1 (robust zero crossings 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from mplib._cliutil import add_json_arg, emit, float_arg, notes
 
-from mplib._cuts import CutConfig, initial_cuts, segment_bounds
-from mplib._logs import STOP_SPEED_MPS, Track, load_logs
+if TYPE_CHECKING:  # imported when the command runs: building the parser (``mplib --help``) loads no numpy
+    from mplib._cuts import CutConfig
+    from mplib._logs import Track
+
+#: ``CutConfig()`` defaults shown in the help without importing numpy; ``tests/test_cli_inspect.py`` checks that
+#: they equal the dataclass's own.
+CUT_DEFAULTS: dict[str, float] = {"smooth_window_s": 2.0, "dead_band_rad_s": 0.0005, "min_segment_s": 0.4}
 
 __all__ = ["register", "inspect_logs", "run"]
 
@@ -45,6 +49,11 @@ def inspect_logs(paths: Sequence[str] | None = None, *, skip_bad_rows: bool = Fa
         entry per location and one per track (``location, scenario, track_id, n_states,
         duration_s, n1``).
     """
+    import numpy as np
+
+    from mplib._cuts import CutConfig, initial_cuts, segment_bounds
+    from mplib._logs import STOP_SPEED_MPS, load_logs
+
     cfg = config if config is not None else CutConfig()
     tracks, report = load_logs(list(paths) if paths else None, skip_bad_rows=skip_bad_rows,
                                min_duration_s=min_duration_s)
@@ -143,36 +152,42 @@ def _fmt(v: float | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mplib inspect`` from parsed arguments; returns the exit code."""
+    from mplib._cuts import CutConfig
+
     cfg = CutConfig(smooth_window_s=args.smooth_window, dead_band_rad_s=args.dead_band,
                     min_segment_s=args.min_segment)
     summary = inspect_logs(args.logs, skip_bad_rows=args.skip_bad_rows, min_duration_s=args.min_duration,
                            config=cfg)
     if args.json:
-        sys.stdout.write(json.dumps(summary) + "\n")
+        emit(args, summary, "")  # strict JSON, dependency notes under "notes"
     else:
         _print_human(summary, args.tracks)
+        for line in notes():
+            sys.stdout.write(f"note: {line}\n")
     return 0
 
 
 def register(subparsers: Any) -> None:
     """Add the ``inspect`` subcommand to the ``mplib`` parser."""
-    d = CutConfig()
+    d = argparse.Namespace(**CUT_DEFAULTS)
     p = subparsers.add_parser(
         "inspect", help="validate logs and count initial cut points",
         description="Load trajectory logs (the bundled data when no LOG is given), validate them and report "
                     "tracks, states, sample rates, skipped rows/tracks, resampled tracks and the initial cut "
                     "points n1 (robust zero crossings of the course deviation).")
-    p.add_argument("logs", nargs="*", metavar="LOG", help="CSV or .csv.gz log files in the mplib schema")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--skip-bad-rows", action="store_true", help="skip and count bad rows instead of failing")
-    p.add_argument("--min-duration", type=float, default=2.0, metavar="S",
+    p.add_argument("logs", nargs="*", metavar="LOG",
+                   help="CSV or .csv.gz log files in the mplib schema (default: the bundled data)")
+    add_json_arg(p)
+    p.add_argument("--skip-bad-rows", action="store_true",
+                   help="skip and count bad rows, and tracks that fail the unit checks, instead of failing")
+    p.add_argument("--min-duration", type=float_arg(0.0), default=2.0, metavar="S",
                    help="skip tracks shorter than S seconds (default: 2.0)")
     p.add_argument("--tracks", "--verbose", "-v", dest="tracks", action="store_true",
                    help="list every track (human output)")
-    p.add_argument("--smooth-window", type=float, default=d.smooth_window_s, metavar="S",
+    p.add_argument("--smooth-window", type=float_arg(0.0, low_open=True), default=d.smooth_window_s, metavar="S",
                    help=f"Savitzky-Golay window for the heading rate [s] (default: {d.smooth_window_s:g})")
-    p.add_argument("--dead-band", type=float, default=d.dead_band_rad_s, metavar="RAD_S",
+    p.add_argument("--dead-band", type=float_arg(0.0), default=d.dead_band_rad_s, metavar="RAD_S",
                    help=f"heading-rate dead band [rad/s] (default: {d.dead_band_rad_s:g})")
-    p.add_argument("--min-segment", type=float, default=d.min_segment_s, metavar="S",
+    p.add_argument("--min-segment", type=float_arg(0.0), default=d.min_segment_s, metavar="S",
                    help=f"shortest segment kept [s] (default: {d.min_segment_s:g})")
     p.set_defaults(func=run)

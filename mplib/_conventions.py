@@ -29,12 +29,17 @@ from mplib.errors import ParameterError
 if TYPE_CHECKING:
     from mplib._library import MotionPrimitiveLibrary
 
-__all__ = ["wrap_angle", "to_kinematic", "primitive_trajectory", "TRAJECTORY_COLUMNS"]
+__all__ = ["wrap_angle", "to_kinematic", "primitive_trajectory", "TRAJECTORY_COLUMNS", "MAX_SPEED_MPS"]
 
 FloatArray = NDArray[np.float64]
 
 #: Columns of a kinematic trajectory.
 TRAJECTORY_COLUMNS: tuple[str, ...] = ("t", "x", "y", "theta", "v")
+
+#: Fastest speed a trajectory may have: about 250 km/h, above any road vehicle in the logs or highway-env (whose
+#: lane limit is 30 m/s). :func:`to_kinematic` clamps to it, so no primitive, however its weights were written,
+#: drives the ego faster. [m/s]
+MAX_SPEED_MPS = 70.0
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -64,7 +69,7 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
 
 
 def to_kinematic(y: ArrayLike, dt: float, x0: ArrayLike, y0: ArrayLike, theta0: ArrayLike,
-                 v0: ArrayLike) -> FloatArray:
+                 v0: ArrayLike, *, v_max: float = MAX_SPEED_MPS) -> FloatArray:
     """Turn primitive coordinates into a kinematic trajectory.
 
     Parameters
@@ -79,12 +84,15 @@ def to_kinematic(y: ArrayLike, dt: float, x0: ArrayLike, y0: ArrayLike, theta0: 
         Start heading [rad] (see the module docstring for the sign).
     v0 : array_like of shape (...) or scalar
         Start speed [m/s].
+    v_max : float, optional
+        Speed clamp [m/s] (default :data:`MAX_SPEED_MPS`): a physical bound, never reached by a library
+        learned from driving data, that keeps a hostile or broken library from producing impossible speeds.
 
     Returns
     -------
     ndarray of shape (..., n, 5)
         Columns ``[t [s], x [m], y [m], theta [rad], v [m/s]]``: ``theta = theta0 + Δθ_m``,
-        ``v = max(v0 + Δv_m, 0)``, x and y integrated from v and theta by the trapezoid rule.
+        ``v = clip(v0 + Δv_m, 0, v_max)``, x and y integrated from v and theta by the trapezoid rule.
     """
     yy = np.asarray(y, dtype=np.float64)
     if yy.ndim < 2 or yy.shape[-1] != 2:
@@ -97,7 +105,9 @@ def to_kinematic(y: ArrayLike, dt: float, x0: ArrayLike, y0: ArrayLike, theta0: 
         return np.broadcast_to(np.asarray(v, dtype=np.float64), lead)[..., None]
 
     theta = bc(theta0) + yy[..., 0]
-    v = np.maximum(bc(v0) + yy[..., 1], 0.0)
+    if not (isinstance(v_max, (int, float)) and not isinstance(v_max, bool) and v_max > 0):
+        raise ParameterError(f"The 'v_max' parameter of to_kinematic must be a float > 0 [m/s]. Got {v_max!r}.")
+    v = np.clip(bc(v0) + yy[..., 1], 0.0, float(v_max))
     out = np.empty((*lead, n, 5))
     out[..., 0] = np.arange(n) * float(dt)
     for col, comp, start in ((1, v * np.cos(theta), x0), (2, v * np.sin(theta), y0)):

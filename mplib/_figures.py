@@ -19,6 +19,7 @@ from scipy.signal import savgol_filter
 
 from mplib._cuts import CutConfig, initial_cuts, segment_bounds, segment_coordinates
 from mplib._dmp import DMPConfig, deviations, dmp_fit, dmp_rollout, forcing_scale, retarget
+from mplib._library import MotionPrimitiveLibrary
 from mplib._logs import Track, bundled_log_paths, load_logs
 from mplib.errors import DataError, ParameterError
 
@@ -37,7 +38,8 @@ def _lateral_shift(track: Track, a: int, b: int) -> float:
     return float(-math.sin(th) * dx + math.cos(th) * dy)
 
 
-def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None) -> dict[str, dict[str, Any]]:
+def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None,
+                       library: MotionPrimitiveLibrary | None = None) -> dict[str, dict[str, Any]]:
     """Pick the two segments of Fig. 2 from real tracks.
 
     Parameters
@@ -46,6 +48,9 @@ def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None)
         Loaded tracks (the bundled NGSIM log).
     cut_config : CutConfig, optional
         Initial-cut parameters.
+    library : MotionPrimitiveLibrary, optional
+        The lane change is one segment of this library's MAP segmentation of the US-101 tracks (the default
+        library when omitted), so that the figure shows a whole manoeuvre as the segmentation finds it.
 
     Returns
     -------
@@ -53,13 +58,24 @@ def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None)
         ``{"turn": info, "lane_change": info}``, each info with ``track`` (Track), ``a``, ``b`` (sample range,
         inclusive), ``y`` (ndarray of shape (n, 2) [rad, m/s]), ``v_init`` [m/s] and a JSON-able ``meta``.
         The turn is the initial-cut segment with the largest |Δθ| over all USA_Lanker tracks (at least
-        45°); the lane change is the US-101 span of one or two consecutive initial-cut segments whose heading
-        bump (one-signed, towards the side of the shift) returns near zero (|g_θ| <= 0.25 peak) with a
-        lateral shift >= 2.5 m, preferring the bump that stands out most from the heading noise.
+        45°); the lane change is a US-101 segment of the library's MAP segmentation (or, where none
+        qualifies, a span of up to four consecutive initial-cut segments) whose heading bump (one-signed,
+        towards the side of the shift) returns near zero (|g_θ| <= 0.25 peak) with a lateral shift >= 2.5 m,
+        preferring the bump that stands out most from the heading noise.
     """
+    from mplib._learn import bundled_library
+    from mplib._segment import segment_with_library
+
     cfg = cut_config if cut_config is not None else CutConfig()
+    us101 = [tr for tr in tracks if tr.location.startswith("USA_US101") and tr.n >= 11]
+    lib = library if library is not None else bundled_library()
+    map_spans = {s.key: s.bounds for s in segment_with_library(lib, us101)} if us101 else {}
+    picked = _find_lane_change(us101, map_spans, cfg, spans=(1,))
+    if picked is None:
+        picked = _find_lane_change(us101, {tr.key: segment_bounds(initial_cuts(tr, cfg), tr.n) for tr in us101},
+                                   cfg, spans=(1, 2, 3, 4))
+    best_lane = picked
     best_turn: tuple[float, Track, int, int] | None = None
-    best_lane: tuple[tuple[float, float], Track, int, int, float] | None = None
     for tr in tracks:
         bounds = segment_bounds(initial_cuts(tr, cfg), tr.n)
         if tr.location.startswith("USA_Lanker"):
@@ -67,29 +83,6 @@ def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None)
                 turn = abs(float(tr.heading[b] - tr.heading[a]))
                 if best_turn is None or turn > best_turn[0]:
                     best_turn = (turn, tr, int(a), int(b))
-        if tr.location.startswith("USA_US101") and tr.n >= 11:
-            # judge the bump on a lightly smoothed heading (1.1 s Savitzky-Golay); the figure shows it raw
-            smooth = savgol_filter(tr.heading, 11, 2)
-            for j in range(len(bounds)):
-                for span in (1, 2):
-                    if j + span > len(bounds):
-                        continue
-                    a, b = int(bounds[j, 0]), int(bounds[j + span - 1, 1])
-                    if (b - a) * tr.dt > MAX_LANE_DURATION_S or b - a < 10:
-                        continue
-                    shift = _lateral_shift(tr, a, b)
-                    rel = smooth[a:b + 1] - smooth[a]
-                    peak = float(np.max(np.abs(rel)))
-                    if peak <= 0.0 or abs(shift) < MIN_LANE_SHIFT_M:
-                        continue
-                    one_sided = abs(float(rel.sum())) / float(np.abs(rel).sum())
-                    ret = abs(float(rel[-1])) / peak
-                    if ret > MAX_LANE_RETURN or one_sided < 0.8 or np.sign(rel.sum()) != np.sign(shift):
-                        continue
-                    noise = float(np.std(tr.heading[a:b + 1] - smooth[a:b + 1])) + 1e-3
-                    key = (-peak / noise, 0.0)  # the bump that stands out most from the heading noise
-                    if best_lane is None or key < best_lane[0]:
-                        best_lane = (key, tr, a, b, shift)
     if best_turn is None or best_turn[0] < MIN_TURN_RAD:
         got = "none" if best_turn is None else f"{math.degrees(best_turn[0]):.1f} deg"
         raise DataError(f"no USA_Lanker segment turns by at least 45 deg (largest: {got})")
@@ -104,7 +97,41 @@ def find_fig2_segments(tracks: list[Track], cut_config: CutConfig | None = None)
                 "max_abs_dtheta_deg": round(math.degrees(float(np.max(np.abs(y[:, 0])))), 3),
                 "lateral_shift_m": round(_lateral_shift(tr, a, b), 3)}
         out[name] = {"track": tr, "a": a, "b": b, "y": y, "v_init": v_init, "meta": meta}
+    out["lane_change"]["meta"]["one_segment_of_the_library"] = bool(
+        best_lane[1].key in map_spans
+        and any(int(x) == best_lane[2] and int(y) == best_lane[3] for x, y in map_spans[best_lane[1].key]))
     return out
+
+
+def _find_lane_change(tracks: list[Track], spans_by_key: dict[Any, Any], cfg: CutConfig,
+                      spans: tuple[int, ...]) -> tuple[tuple[float, float], Track, int, int, float] | None:
+    """Find the lane-change span (1 to max(spans) segments) that stands out most from the heading noise."""
+    best: tuple[tuple[float, float], Track, int, int, float] | None = None
+    for tr in tracks:
+        bounds = spans_by_key[tr.key]
+        # judge the bump on a lightly smoothed heading (1.1 s Savitzky-Golay); the figure shows it raw
+        smooth = savgol_filter(tr.heading, 11, 2)
+        for j in range(len(bounds)):
+            for span in spans:
+                if j + span > len(bounds):
+                    continue
+                a, b = int(bounds[j, 0]), int(bounds[j + span - 1, 1])
+                if (b - a) * tr.dt > MAX_LANE_DURATION_S or b - a < 10:
+                    continue
+                shift = _lateral_shift(tr, a, b)
+                rel = smooth[a:b + 1] - smooth[a]
+                peak = float(np.max(np.abs(rel)))
+                if peak <= 0.0 or abs(shift) < MIN_LANE_SHIFT_M:
+                    continue
+                one_sided = abs(float(rel.sum())) / float(np.abs(rel).sum())
+                ret = abs(float(rel[-1])) / peak
+                if ret > MAX_LANE_RETURN or one_sided < 0.8 or np.sign(rel.sum()) != np.sign(shift):
+                    continue
+                noise = float(np.std(tr.heading[a:b + 1] - smooth[a:b + 1])) + 1e-3
+                key = (-peak / noise, 0.0)  # the bump that stands out most from the heading noise
+                if best is None or key < best[0]:
+                    best = (key, tr, a, b, shift)
+    return best
 
 
 def _variants(y: NDArray[np.float64], dur: float, lane_change: bool,

@@ -54,7 +54,8 @@ def split_tracks(tracks: Sequence[Track], test_fraction: float, seed: int | None
 
 def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int | None = 16,
           seed: int | None = 0, p_c: float | None = None, max_span: int | None = None, progress: bool = False,
-          provenance: dict[str, Any] | None = None) -> tuple[MotionPrimitiveLibrary, Any]:
+          provenance: dict[str, Any] | None = None, likelihood: str | None = None,
+          config: Any = None, mapper: Any = None, load: Any = None) -> tuple[MotionPrimitiveLibrary, Any]:
     """Learn a library from tracks.
 
     Parameters
@@ -69,6 +70,20 @@ def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int |
         Segmentation parameters (``probs``).
     progress : bool
         Progress bar over EM iterations.
+    provenance : dict, optional
+        Extra entries for the library's provenance record.
+    likelihood : {"family", "fixed"}, optional
+        Segment likelihood of ``probs`` (:class:`mplib.SegmenterConfig`); the configuration's default when
+        omitted.
+    config : SegmenterConfig, optional
+        Full configuration of ``probs`` (its ``n_primitives`` is replaced by ``n_primitives``).
+    mapper : mplib._parallel.Mapper, optional
+        Where the per-partition work of ``probs`` runs (e.g. :class:`mplib._distributed.DaskMapper`); the
+        tracks are then cut into ``mapper.n_workers`` contiguous partitions (one without that attribute).
+    load : callable, optional
+        With it, ``tracks`` is a sequence of partition descriptors (e.g. groups of log files) and
+        ``load(partition) -> list[Track]`` runs where the mapper places each one (see
+        :meth:`ProbabilisticSegmenter.fit_partitions`); ``probs`` only.
 
     Returns
     -------
@@ -78,20 +93,38 @@ def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int |
     import dataclasses
 
     from mplib import __version__
+    from mplib._config import SegmenterConfig
     from mplib._emgmm import EMGMMSegmenter
-    from mplib._segment import ProbabilisticSegmenter, SegmenterConfig
+    from mplib._segment import ProbabilisticSegmenter
 
     prov = {"mplib_version": __version__}
     prov.update(provenance or {})
     if method == "probs":
-        cfg = SegmenterConfig(n_primitives=n_primitives)
+        base = config if config is not None else SegmenterConfig()
+        if not isinstance(base, SegmenterConfig):
+            raise ParameterError(f"The 'config' parameter of learn must be a SegmenterConfig. "
+                                 f"Got {type(base).__name__} instead.")
+        cfg = dataclasses.replace(base, n_primitives=n_primitives)
         changes: dict[str, Any] = {}
+        if likelihood is not None:
+            changes["likelihood"] = likelihood
         if p_c is not None:
             changes["p_c"] = p_c
         if max_span is not None:
             changes["max_span"] = max_span
         cfg = dataclasses.replace(cfg, **changes)
-        seg: Any = ProbabilisticSegmenter(cfg, seed=seed, progress=progress).fit(tracks, provenance=prov)
+        seg: Any = ProbabilisticSegmenter(cfg, seed=seed, progress=progress)
+        if mapper is None and load is None:
+            seg.fit(tracks, provenance=prov)
+        elif load is not None:
+            seg.fit_partitions(tracks, load, mapper, provenance=prov)
+        else:  # tracks in memory, spread over the mapper's workers in contiguous parts (track order kept)
+            n = max(1, min(len(tracks), int(getattr(mapper, "n_workers", 1))))
+            bounds = np.linspace(0, len(tracks), n + 1).round().astype(int)
+            parts = [list(tracks[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+            seg.fit_partitions(parts, _tracks_of, mapper, provenance=prov)
+    elif mapper is not None or load is not None:
+        raise ParameterError("A mapper or a partition loader needs method 'probs' (EM-GMM runs in one process).")
     elif method == "emgmm":
         if n_primitives is None:
             raise ParameterError("--method emgmm needs a number of primitives (not 'auto').")
@@ -99,6 +132,11 @@ def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int |
     else:
         raise ParameterError(f"The method must be 'probs' or 'emgmm'. Got {method!r} instead.")
     return seg.library_, seg
+
+
+def _tracks_of(partition: Sequence[Track]) -> list[Track]:
+    """Return the tracks of a partition of in-memory tracks (their partition loader)."""
+    return list(partition)
 
 
 @functools.lru_cache(maxsize=4)

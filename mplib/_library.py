@@ -8,10 +8,19 @@ Initial velocity is stored in normalised units, ν = T ẏ(0) / η (η the forci
 :func:`mplib._dmp.forcing_scale`), so that retargeting to another goal or duration keeps the shape of the start
 as well as of the rest; :meth:`MotionPrimitiveLibrary.rollout` converts it back to physical units.
 
+Each primitive may carry r *shape factors* (``shape_factors``, shape (r, 2, K+1) over [ν, w]): the
+low-rank covariance L Lᵀ of its Gaussian over DMP weights (the ``"family"`` likelihood of
+:mod:`mplib._kernel`, after Lioutikov et al. 2017). A shape of the family is ``[ν, w] = mean + L z``.
+
 File format (``*.json``, human-readable, versioned)::
 
-    {"format": "mplib-library", "version": 1, "dmp": {...DMPConfig...}, "dt": 0.1,
-     "prior": [...], "primitives": [{...}, ...], "provenance": {...}}
+    {"format": "mplib-library", "version": 2, "dmp": {...DMPConfig...}, "dt": 0.1,
+     "prior": [...], "segmentation": {...SegmentationParams...},
+     "primitives": [{..., "shape_factors": [[[...]]]}, ...], "provenance": {...}}
+
+Version 2 added ``"segmentation"`` (it was read back from ``provenance`` before) and ``shape_factors``.
+Version-1 files still load: their segmentation parameters come from ``provenance["segmentation"]`` (or the
+defaults) with the fixed-shape likelihood, and their primitives have no shape factors.
 """
 
 from __future__ import annotations
@@ -28,13 +37,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mplib._config import SegmentationParams
 from mplib._dmp import DMPBatch, DMPConfig, dmp_rollout, forcing_scale
 from mplib.errors import LibraryFileError, ParameterError
 
 __all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "libraries_close", "FORMAT_VERSION"]
 
 FORMAT_NAME = "mplib-library"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 
 _VECTOR_FIELDS_2 = ("yd0_mean", "goal_mean", "goal_std", "goal_min", "goal_max")
 
@@ -63,6 +74,9 @@ class Primitive:
         Residual standard deviation of the segments around the retargeted primitive [rad, m/s].
     description : str
         Readable summary of the shape, e.g. ``"left turn 85°, slowing 4 m/s"``.
+    shape_factors : ndarray of shape (r, 2, n_basis + 1)
+        Factor directions L of the weight covariance over [ν, w] (normalised units), r >= 0; empty for a
+        fixed-shape primitive.
     """
 
     weights: NDArray[np.float64]
@@ -81,6 +95,7 @@ class Primitive:
     n_segments: float
     noise_std: NDArray[np.float64] = field(default_factory=lambda: np.array([0.01, 0.1]))
     description: str = ""
+    shape_factors: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2, 0)))
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dictionary of the primitive."""
@@ -96,7 +111,7 @@ class Primitive:
         kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
             if f.name not in data:
-                if f.name in ("noise_std", "description"):
+                if f.name in ("noise_std", "description", "shape_factors"):
                     continue
                 raise KeyError(f.name)
             kwargs[f.name] = data[f.name]
@@ -111,12 +126,20 @@ class Primitive:
                 if arr.shape != (2,):
                     raise ValueError(f"'{name}' has shape {arr.shape}, expected (2,)")
                 kwargs[name] = arr
+        if "shape_factors" in kwargs:
+            arr = np.asarray(kwargs["shape_factors"], dtype=float)
+            if arr.size == 0:
+                arr = np.zeros((0, 2, n_basis + 1))
+            if arr.ndim != 3 or arr.shape[1:] != (2, n_basis + 1) or arr.shape[0] > 8:
+                raise ValueError(f"'shape_factors' has shape {arr.shape}, expected (r <= 8, 2, {n_basis + 1})")
+            kwargs["shape_factors"] = arr
+        kwargs.setdefault("shape_factors", np.zeros((0, 2, n_basis + 1)))
         for name in ("v_init_mean", "v_init_std", "duration_mean", "duration_std", "duration_min",
                      "duration_max", "n_segments"):
             kwargs[name] = float(kwargs[name])
         prim = cls(**kwargs)
         numbers = np.concatenate([prim.weights.ravel(), prim.goal_min, prim.goal_max,
-                                  [prim.duration_min, prim.duration_max]])
+                                  [prim.duration_min, prim.duration_max], prim.shape_factors.ravel()])
         if not np.all(np.isfinite(numbers)):
             raise ValueError("non-finite values")
         if not (0 < prim.duration_min <= prim.duration_max):
@@ -125,7 +148,9 @@ class Primitive:
 
 
 def describe_primitive(goal: NDArray[np.float64], v_init: float, duration: float,
-                       heading_peak: float = 0.0) -> str:
+                       heading_peak: float = 0.0, *,
+                       goal_range: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+                       duration_range: tuple[float, float] | None = None) -> str:
     """Describe a primitive's shape in words.
 
     Parameters
@@ -139,11 +164,16 @@ def describe_primitive(goal: NDArray[np.float64], v_init: float, duration: float
     heading_peak : float
         Signed largest heading excursion along the mean rollout [rad]; a large excursion that returns near
         the start heading is a lane change.
+    goal_range : (ndarray of shape (2,), ndarray of shape (2,)), optional
+        Training range (low, high) of the goal g [rad, m/s], appended as ``g ...``.
+    duration_range : (float, float), optional
+        Training range of the duration T [s], appended as ``T ...``.
 
     Returns
     -------
     str
-        For example ``"left turn 85°, slowing 4.0 m/s, from 6 m/s over 4.2 s"``.
+        For example ``"left turn 85°, slowing 4.0 m/s, from 6 m/s over 4.2 s; g 62…101°, -6.1…-1.8 m/s;
+        T 3.1–5.6 s"``.
     """
     dtheta_deg = math.degrees(float(goal[0]))
     peak_deg = math.degrees(heading_peak)
@@ -162,7 +192,14 @@ def describe_primitive(goal: NDArray[np.float64], v_init: float, duration: float
         speed = f"slowing {-dv:.1f} m/s"
     else:
         speed = "steady speed"
-    return f"{turn}, {speed}, from {v_init:.0f} m/s over {duration:.1f} s"
+    out = f"{turn}, {speed}, from {v_init:.0f} m/s over {duration:.1f} s"
+    if goal_range is not None:
+        lo, hi = goal_range
+        out += (f"; g {math.degrees(float(lo[0])):.0f}…{math.degrees(float(hi[0])):.0f}°, "
+                f"{float(lo[1]):.1f}…{float(hi[1]):.1f} m/s")
+    if duration_range is not None:
+        out += f"; T {duration_range[0]:.1f}–{duration_range[1]:.1f} s"
+    return out
 
 
 class MotionPrimitiveLibrary:
@@ -179,11 +216,15 @@ class MotionPrimitiveLibrary:
     dt : float
         Sample step of the training data [s].
     provenance : dict, optional
-        Training data, parameters, seed and software version.
+        Training data, parameters, seed and software version (a record only: nothing reads it back).
+    segmentation : SegmentationParams, optional
+        How the library segments new tracks (segment prior p_c, longest span, cut detector, reference
+        speed density, likelihood); the defaults when omitted.
     """
 
     def __init__(self, config: DMPConfig, primitives: Sequence[Primitive], prior: ArrayLike, dt: float,
-                 provenance: dict[str, Any] | None = None) -> None:
+                 provenance: dict[str, Any] | None = None, *,
+                 segmentation: SegmentationParams | None = None) -> None:
         prior_arr = np.asarray(prior, dtype=float)
         if len(primitives) == 0:
             raise ParameterError("A MotionPrimitiveLibrary needs at least one primitive. Got 0 instead.")
@@ -197,6 +238,7 @@ class MotionPrimitiveLibrary:
         self.prior = prior_arr / prior_arr.sum()
         self.dt = float(dt)
         self.provenance = dict(provenance or {})
+        self.segmentation: SegmentationParams = segmentation if segmentation is not None else SegmentationParams()
         self._weights = np.stack([p.weights for p in self.primitives])  # (M, 2, K)
         self._nu = np.stack([p.yd0_mean for p in self.primitives])  # (M, 2)
 
@@ -319,34 +361,33 @@ class MotionPrimitiveLibrary:
             "dmp": self.config.to_dict(),
             "dt": self.dt,
             "prior": self.prior.tolist(),
+            "segmentation": self.segmentation.to_dict(),
             "primitives": [p.to_dict() for p in self.primitives],
             "provenance": self.provenance,
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the library to a JSON file (atomically) and return its path."""
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n")
-        os.replace(tmp, out)
-        return out
+        from mplib._cliutil import atomic_write  # unique temporary file, removed on every exit
+
+        return atomic_write(path, json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MotionPrimitiveLibrary:
         """Read a library file, raising :class:`LibraryFileError` with the reason when it is unusable."""
+        from mplib._validation import MAX_LIBRARY_BYTES, parse_library_json
+
         p = Path(path)
         try:
-            text = p.read_text()
+            with open(p, "rb") as fh:
+                raw = fh.read(MAX_LIBRARY_BYTES + 1)
         except FileNotFoundError:
             raise LibraryFileError(f"{p}: no such library file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise LibraryFileError(f"{p}: cannot read library file ({exc})") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise LibraryFileError(f"{p}: not a valid library file, corrupted or truncated JSON "
-                                   f"(line {exc.lineno}: {exc.msg})") from None
+        except IsADirectoryError:
+            raise LibraryFileError(f"{p}: is a directory, not a library file") from None
+        except OSError as exc:
+            raise LibraryFileError(f"{p}: cannot read library file ({exc.strerror or exc})") from None
+        data = parse_library_json(raw, str(p))  # size, BOM, nesting depth, JSON syntax (mplib._validation)
         return cls.from_dict(data, source=str(p))
 
     @classmethod
@@ -355,9 +396,12 @@ class MotionPrimitiveLibrary:
         if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
             raise LibraryFileError(f"{source}: not an mplib library file (missing \"format\": \"{FORMAT_NAME}\")")
         version = data.get("version")
-        if version != FORMAT_VERSION:
+        if isinstance(version, bool) or version not in _READABLE_VERSIONS:
             raise LibraryFileError(f"{source}: library file version {version!r} is not supported "
-                                   f"(this mplib reads version {FORMAT_VERSION})")
+                                   f"(this mplib reads versions {', '.join(map(str, _READABLE_VERSIONS))})")
+        from mplib._validation import check_library_envelope, validate_library_data
+
+        validate_library_data(data, source)  # every number finite and in range (rules in mplib._validation)
         try:
             config = DMPConfig.from_dict(data["dmp"])
             prims = []
@@ -366,13 +410,30 @@ class MotionPrimitiveLibrary:
                     prims.append(Primitive.from_dict(pd, config.n_basis))
                 except (KeyError, TypeError, ValueError) as exc:
                     raise LibraryFileError(f"{source}: primitive {i}: invalid or missing field {exc}") from None
-            return cls(config, prims, data["prior"], float(data["dt"]), data.get("provenance", {}))
+            provenance = data.get("provenance", {})
+            try:
+                segmentation = _segmentation_params(data, version, provenance)
+            except (ParameterError, TypeError) as exc:
+                raise LibraryFileError(f"{source}: invalid field 'segmentation' ({exc})") from None
+            library = cls(config, prims, data["prior"], float(data["dt"]), provenance,
+                          segmentation=segmentation)
         except LibraryFileError:
             raise
         except KeyError as exc:
             raise LibraryFileError(f"{source}: missing field {exc}") from None
         except (TypeError, ValueError, AttributeError) as exc:
             raise LibraryFileError(f"{source}: invalid library file ({exc})") from None
+        check_library_envelope(library, source)  # rollouts at the range corners stay physical
+        return library
+
+
+def _segmentation_params(data: dict[str, Any], version: int, provenance: Any) -> SegmentationParams:
+    """Read a file's segmentation parameters: its own entry (version 2), else the legacy provenance copy."""
+    if version >= 2:
+        return SegmentationParams.from_dict(data["segmentation"])
+    legacy = provenance.get("segmentation", {}) if isinstance(provenance, dict) else {}
+    known = {k: legacy[k] for k in ("p_c", "max_span", "cuts", "speed_ref") if k in legacy}
+    return SegmentationParams.from_dict({**known, "likelihood": "fixed"})
 
 
 def _json_default(obj: Any) -> Any:
@@ -419,6 +480,8 @@ def libraries_close(a: MotionPrimitiveLibrary, b: MotionPrimitiveLibrary, *, rto
         for f in dataclasses.fields(pa):
             va, vb = getattr(pa, f.name), getattr(pb, f.name)
             if isinstance(va, str):
+                continue
+            if np.size(va) == 0 and np.size(vb) == 0:  # e.g. no shape factors on either side
                 continue
             if not np.allclose(np.asarray(va, dtype=float), np.asarray(vb, dtype=float), rtol=rtol, atol=atol):
                 return False

@@ -24,11 +24,21 @@ Conventions (one definition each, used by the whole project)
   unwrapped) and flagged ``resampled``; this is not an error.
 - Observation o(t) = [Δθ(t), v(t)], Δθ(t) = θ(t) − θ(t−1) [rad per step], Δθ(0) = 0.
 
+Unit checks
+-----------
+Each kept track is cross-checked against its own positions (constants ``UNIT_*`` and below, with the
+statistics of the bundled data they were chosen from): its headings against the course over ground
+atan2(Δy, Δx) (degrees read as radians, or another heading convention, fail), its speeds against the
+position differences (km/h or mph fail), and its steps for position jumps (a step far faster than the
+reported speed). In strict mode a failing track is a :class:`~mplib.errors.DataError` naming the file and
+the track; with ``skip_bad_rows=True`` the track is skipped and counted by reason.
+
 Validation
 ----------
 Every problem raises :class:`~mplib.errors.DataError` with a one-line message naming
 the file and the 1-based line (header = row 1) or the field: missing columns, wrong
-field count, non-numeric, NaN/inf or negative-speed values, time not strictly
+field count, an unterminated quote (named at the line it starts on), non-numeric,
+NaN/inf, out-of-range (``MAX_ABS_*``) or negative-speed values, time not strictly
 increasing within a track, duplicated timestamps, an empty file, an unreadable gzip.
 With ``skip_bad_rows=True`` bad rows are dropped instead and counted by reason in
 :attr:`LoadReport.n_rows_skipped` (a duplicated timestamp keeps the first row). Valid
@@ -67,6 +77,7 @@ __all__ = [
     "observations",
     "write_log",
     "make_track",
+    "unit_problem",
 ]
 
 #: Required columns of the log schema, in the order :func:`write_log` writes them.
@@ -88,6 +99,45 @@ DT_TOLERANCE = 0.02
 MAX_GAP_STEPS = 100
 #: Fewest samples a usable track has. [-]
 MIN_SAMPLES = 3
+
+# Magnitude bounds of one row: beyond them a value is out of range (a corrupted or foreign field), not data.
+#: Largest |t_s|: about 300 years, so Unix-epoch time stamps pass. [s]
+MAX_ABS_TIME_S = 1e10
+#: Largest |x_m|, |y_m|: ten times the UTM northing range, so projected coordinates pass. [m]
+MAX_ABS_POSITION_M = 1e8
+#: Largest |heading_rad| (headings are wrapped; unwrapped ones of long loops still pass). [rad]
+MAX_ABS_HEADING_RAD = 1e4
+#: Largest speed_mps in one row (km/h logs are caught per track, see the unit checks below). [m/s]
+MAX_ROW_SPEED_MPS = 1e3
+
+# Unit cross-checks of a track, on windows of UNIT_WINDOW_STEPS steps where the vehicle moves (reported speed
+# >= UNIT_MIN_SPEED_MPS and displacement >= UNIT_MIN_DISPLACEMENT_M), skipped below UNIT_MIN_WINDOWS windows.
+# Measured on the bundled NGSIM + comma data (1,106 kept tracks, 834 with enough movement):
+# median |heading - course| per track is 0.004 rad (median), 0.05 rad (p99), 0.075 rad (max);
+# median speed / median position-difference speed is 0.84-1.16 (min-max);
+# the largest step speed above the reported speed is 0.9 m/s (median track), 10 m/s (max).
+# Degrees read as radians give median errors near 1.5 rad, km/h a ratio of 3.6, so the thresholds below leave a
+# margin of 4x (heading), 1.4x (speed) and 3x (jumps) to the real data.
+#: Window of the course and displacement-speed estimates. [steps]
+UNIT_WINDOW_STEPS = 10
+#: Slowest reported speed of a window used by the unit checks. [m/s]
+UNIT_MIN_SPEED_MPS = 2.0
+#: Shortest displacement of a window used by the unit checks (noise on positions is small against it). [m]
+UNIT_MIN_DISPLACEMENT_M = 3.0
+#: Fewest moving windows for the heading and speed checks. [-]
+UNIT_MIN_WINDOWS = 5
+#: Largest median |heading - course from positions| of a track. [rad]
+HEADING_COURSE_TOLERANCE_RAD = 0.3
+#: Accepted range of median(speed) / median(|Δposition| / Δt). [-]
+SPEED_RATIO_RANGE = (0.6, 1.6)
+#: A step whose |Δposition| / Δt exceeds the larger reported speed of its ends by this much (and moves at least
+#: JUMP_MIN_M) is a position jump. [m/s]
+JUMP_EXCESS_MPS = 30.0
+#: Smallest step length that can be a jump. [m]
+JUMP_MIN_M = 2.0
+
+_ROW_BOUNDS = {"t_s": MAX_ABS_TIME_S, "x_m": MAX_ABS_POSITION_M, "y_m": MAX_ABS_POSITION_M,
+               "heading_rad": MAX_ABS_HEADING_RAD, "speed_mps": MAX_ROW_SPEED_MPS}
 
 _GZIP_MAGIC = b"\x1f\x8b"
 _PI = math.pi
@@ -230,8 +280,16 @@ class _FileRows:
 
 def _read_text(path: str) -> str:
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
+        if "://" in path:  # an fsspec URL (s3://, gs://, https://, file://, memory://, ...): read it where it is
+            import fsspec
+
+            with fsspec.open(path, "rb") as fh:
+                raw = fh.read()
+        else:
+            with open(path, "rb") as fh:
+                raw = fh.read()
+    except ImportError as exc:  # the URL's filesystem needs a package fsspec does not bring (s3fs, gcsfs, ...)
+        raise DataError(f"cannot read this URL ({exc})", path=path) from exc
     except IsADirectoryError as exc:
         raise DataError("is a directory, not a log file", path=path) from exc
     except FileNotFoundError as exc:
@@ -260,6 +318,7 @@ def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows
     rows: list[list[str]] = []
     data: list[str] = []
     lines: list[int] = []
+    n_broken = 0
     if fast:
         phys = text.split("\n")
         header = phys[0].split(",") if phys[0] else []
@@ -267,15 +326,38 @@ def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows
         data = [phys[i - 1] for i in lines]
         lens = np.fromiter((ln.count(",") + 1 for ln in data), dtype=np.int64, count=len(data))
     else:
-        reader = csv.reader(io.StringIO(text, newline=""))
-        try:
-            header = next(reader, [])
-            for row in reader:
-                if row:
-                    rows.append(row)
-                    lines.append(reader.line_num)
-        except csv.Error as exc:
-            raise DataError(f"malformed CSV ({exc})", path=path, row=reader.line_num + 1) from exc
+        # One physical line per row (no field of the schema holds a newline): a line with an unterminated
+        # quote is bad on its own, instead of swallowing every line after it into one field.
+        phys = text.split("\n")
+        broken: list[tuple[int, str]] = []
+        header = []
+        for i, ln in enumerate(phys, start=1):
+            if not ln and i > 1:
+                continue
+            why = "unterminated quote" if ln.count('"') % 2 else ""
+            row: list[str] = []
+            if not why:
+                try:
+                    row = next(csv.reader([ln]), [])
+                except csv.Error as exc:
+                    why = f"malformed CSV ({exc})"
+            if i == 1:
+                if why:
+                    raise DataError(f"header: {why}", path=path, row=1)
+                header = row
+            elif why:
+                broken.append((i, why))
+            elif row:
+                rows.append(row)
+                lines.append(i)
+        n_broken = len(broken)
+        if broken:
+            if not skip_bad_rows:
+                raise DataError(broken[0][1], path=path, row=broken[0][0])
+            report.n_rows += len(broken)
+            for reason in dict.fromkeys(w.split(" (")[0] for _, w in broken):
+                hit = [(i, w) for i, w in broken if w.split(" (")[0] == reason]
+                report._skip_rows(reason, len(hit), f"{path}, row {hit[0][0]}: {hit[0][1]}")
         lens = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
     names = [h.strip() for h in header]
     missing = [c for c in COLUMNS if c not in names]
@@ -286,6 +368,8 @@ def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows
     if dup:
         raise DataError(f"duplicated column(s) {', '.join(dup)} in header", path=path, row=1)
     if not lines:
+        if n_broken:
+            return _FileRows(path, [], np.empty(0, dtype=np.int64), np.empty((0, 5)))
         raise DataError("no data rows after the header", path=path)
     report.n_rows += len(lines)
     idx = [names.index(c) for c in COLUMNS]
@@ -341,6 +425,13 @@ def _parse_file(path: str, skip_bad_rows: bool, report: LoadReport) -> _FileRows
         if nonfin.any():
             k = int(np.flatnonzero(nonfin)[0])
             problems.append((nonfin, "NaN or inf value", f"{name}: value {col[k]!r} is not finite"))
+        bound = _ROW_BOUNDS[name]
+        with np.errstate(invalid="ignore"):
+            big = np.isfinite(arr) & (np.abs(arr) > bound)
+        if big.any():
+            k = int(np.flatnonzero(big)[0])
+            problems.append((big, "value out of range", f"{name}: value {col[k]!r} is out of range "
+                                                        f"(|{name}| <= {bound:g})"))
         if name == "speed_mps":
             neg = np.isfinite(arr) & (arr < 0)
             if neg.any():
@@ -423,6 +514,56 @@ def _build(location: str, scenario: str, track_id: str, source: str, t: NDArray[
                  t=np.ascontiguousarray(t, dtype=np.float64), x=np.ascontiguousarray(x, dtype=np.float64),
                  y=np.ascontiguousarray(y, dtype=np.float64), heading=np.ascontiguousarray(h),
                  speed=np.ascontiguousarray(speed, dtype=np.float64), dt=dt, resampled=resampled)
+
+
+def unit_problem(track: Track) -> tuple[str, str] | None:
+    """Cross-check a track's units against its positions (see "Unit checks" in the module docstring).
+
+    Parameters
+    ----------
+    track : Track
+
+    Returns
+    -------
+    (reason, message) or None
+        ``reason`` is the short skip reason (``"headings look like degrees"``, ``"speeds look like km/h"``,
+        ``"position jump"``, ...); ``message`` gives the measured figure. None when the track passes.
+    """
+    x, y, v, h, dt = track.x, track.y, track.speed, track.heading, track.dt
+    step = np.hypot(np.diff(x), np.diff(y))
+    vmax = np.maximum(v[1:], v[:-1])
+    jump = (step > JUMP_MIN_M) & (step / dt > vmax + JUMP_EXCESS_MPS)
+    if jump.any():
+        i = int(np.flatnonzero(jump)[0])
+        return ("position jump", f"position jumps {step[i]:.3g} m in {dt:g} s at t_s={track.t[i + 1]:g} while the "
+                                 f"reported speed is {vmax[i]:.3g} m/s (limit: speed + {JUMP_EXCESS_MPS:g} m/s)")
+    k = UNIT_WINDOW_STEPS
+    if track.n <= k:
+        return None
+    dx, dy = x[k:] - x[:-k], y[k:] - y[:-k]
+    dist = np.hypot(dx, dy)
+    mid = np.arange(track.n - k) + k // 2
+    moving = (v[mid] >= UNIT_MIN_SPEED_MPS) & (dist >= UNIT_MIN_DISPLACEMENT_M)
+    if int(moving.sum()) < UNIT_MIN_WINDOWS:
+        return None
+    ratio = float(np.median(v[mid][moving]) / np.median(dist[moving] / (k * dt)))
+    lo, hi = SPEED_RATIO_RANGE
+    if not lo <= ratio <= hi:
+        if 3.0 <= ratio <= 4.3:
+            return ("speeds look like km/h", f"speeds look like km/h: {ratio:.2f} times the speed from position "
+                                             f"differences (accepted: {lo:g}-{hi:g})")
+        return ("speed disagrees with positions", f"speeds are {ratio:.2f} times the speed from position "
+                                                  f"differences (accepted: {lo:g}-{hi:g})")
+    course = np.arctan2(dy[moving], dx[moving])
+    err = float(np.median(np.abs(wrap_angle(h[mid][moving] - course))))
+    if err > HEADING_COURSE_TOLERANCE_RAD:
+        if err > 1.0:  # degrees read as radians scatter the heading: median error near π/2
+            return ("headings look like degrees", f"headings look like degrees or another convention: median "
+                                                  f"{err:.2f} rad from the course over ground (accepted: "
+                                                  f"{HEADING_COURSE_TOLERANCE_RAD:g} rad)")
+        return ("heading disagrees with course", f"headings are a median {err:.2f} rad from the course over ground "
+                                                 f"(accepted: {HEADING_COURSE_TOLERANCE_RAD:g} rad)")
+    return None
 
 
 def make_track(location: str, scenario: str, track_id: str, t: ArrayLike, x: ArrayLike, y: ArrayLike,
@@ -610,6 +751,15 @@ def load_logs(paths: Sequence[str | PathLike[str]] | None = None, *, skip_bad_ro
         if tr.duration < min_duration_s - 1e-9:
             report._skip_track(short_reason)
             continue
+        bad_units = unit_problem(tr)
+        if bad_units is not None:
+            reason, msg = bad_units
+            if not skip_bad_rows:
+                raise DataError(f"track {loc}/{scen}/{tid}: {msg}", path=source)
+            report._skip_track(reason)
+            if report.n_tracks_skipped[reason] == 1:
+                report.messages.append(f"skipped track {loc}/{scen}/{tid} ({source}): {msg}")
+            continue
         if tr.resampled:
             report.n_tracks_resampled += 1
             if report.n_tracks_resampled <= 10:
@@ -666,4 +816,6 @@ def write_log(path: str | PathLike[str], tracks: Sequence[Track]) -> None:
     data = buf.getvalue().encode("utf-8")
     if p.name.endswith(".gz"):
         data = gzip.compress(data, compresslevel=6, mtime=0)
-    p.write_bytes(data)
+    from mplib._cliutil import atomic_write  # never a half-written log, even on Ctrl-C
+
+    atomic_write(p, data)

@@ -90,8 +90,20 @@ def _rollout_normalised(batch: DMPBatch, n: int, library: MotionPrimitiveLibrary
 
 
 def score_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track],
-                  segmentations: Sequence[TrackSegmentation] | None = None) -> dict[str, Any]:
+                  segmentations: Sequence[TrackSegmentation] | None = None, *,
+                  candidate_cuts: Sequence[Any] | None = None) -> dict[str, Any]:
     """Segment held-out tracks with the library and measure how well its primitives reconstruct them.
+
+    Parameters
+    ----------
+    library : MotionPrimitiveLibrary
+    tracks : sequence of Track
+        Held-out tracks.
+    segmentations : sequence of TrackSegmentation, optional
+        Score these segments instead of the library's MAP segmentation.
+    candidate_cuts : sequence of ndarray of int, optional
+        Candidate cut points of the log-likelihood (and of the MAP segmentation); the library's initial cut
+        points by default. A change-point library passes its own cuts here.
 
     Returns
     -------
@@ -99,7 +111,7 @@ def score_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track],
         ``n_segments``, ``d_pos_m``, ``d_pos_p95_m``, ``d_vel_mps``, the same three for the shape-free
         reference (``*_shapefree*``), ``loglik_per_point`` and ``n1``/``n2`` totals.
     """
-    library_segmentations, log_z = segment_and_log_likelihood(library, tracks)
+    library_segmentations, log_z = segment_and_log_likelihood(library, tracks, candidate_cuts)
     if segmentations is None:
         segmentations = library_segmentations
     n_points = sum(t.n for t in tracks)

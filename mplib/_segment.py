@@ -1,660 +1,98 @@
 r"""Probabilistic segmentation of driving logs into motion primitives (the paper's Sec. III-C).
 
-EM alternates between weighting every candidate segment by its posterior and refitting the library
-mixture :math:`p(s|\Phi) = \sum_m \lambda_m p(s|\phi_m)`.
+EM alternates between weighting every candidate segment by its posterior and refitting the library mixture
+:math:`p(s|\Phi) = \sum_m \lambda_m p(s|\phi_m)`. The mathematics (candidate statistics, the segment
+likelihoods, E-step, M-step, forward-backward, Viterbi, model <-> library) lives in :mod:`mplib._kernel`;
+this module holds the estimator: initialisation, restarts, proposals, BIC, and the map-reduce loop.
 
-Candidate segments
-------------------
-A track with initial cut points :math:`C = \{c_1 < \dots < c_k\}` (:func:`mplib._cuts.initial_cuts`) has
-boundaries :math:`b_0 = 0, b_1 = c_1, \dots, b_{k+1} = n-1`. A segmentation keeps a subset of the interior
-boundaries; a candidate segment runs from :math:`b_i` to :math:`b_j` with span :math:`1 \le j - i \le L`
-(``max_span``) and deactivates the :math:`c_s = j - i - 1` cut points inside it. Its prior is the paper's
-:math:`p(c_s) = (1 - p_c)^{c_s} p_c`.
+Map-reduce learning
+-------------------
+:meth:`ProbabilisticSegmenter.fit_partitions` is the one learning loop; :meth:`ProbabilisticSegmenter.fit`
+calls it with a single in-process partition. With a :class:`mplib._parallel.Mapper`:
 
-Segment likelihood :math:`p(s|\phi_m)`
---------------------------------------
-Competing segmentations cover the same samples, so :math:`p(s|\phi_m)` is a density over the segment's own
-samples, each sample of a track counted exactly once:
+1. ``mapper.place(prepare, partitions)``: every partition is loaded where it lives (``load(partition)``),
+   cut, and turned into its candidate statistics, which stay there (:class:`PartitionState`).
+2. Initialisation: ``mapper.map`` gathers the k-means features of each partition's initial segments only
+   (11 floats per segment); k-means runs here; the centroids go back and each partition assigns its
+   segments and returns M-step statistics.
+3. Every EM iteration maps :func:`partition_em_stats` (E-step on the partition; returns a
+   :class:`mplib._kernel.SuffStats` of about ``2 M ((K+1)(1+r))²`` floats and the log-likelihood), sums the
+   results in partition order and runs the M-step here.
+4. Decoding maps :func:`partition_decode`, which returns the partition's MAP segmentations and per-primitive
+   training ranges.
 
-* its end sample, i.e. the goal :math:`g = y(T)`, under the primitive's goal density
-  :math:`\mathcal N(g; \mu_{g,m}, \mathrm{diag}\,s^2_{g,m})`;
-* its interior samples under i.i.d. Gaussian residuals :math:`\mathcal N(y_i; \hat y_m(s_i), \sigma^2_m)` around
-  primitive m *retargeted to the segment's own g and T* (its start is the previous segment's end);
-* its initial speed as the likelihood ratio :math:`\mathcal N(v_{init}; \mu_{v,m}, s^2_{v,m}) / q(v_{init})`,
-  where q is a fixed reference density of start speeds (a Gaussian fitted once to all candidates). The ratio
-  lets v_init inform which primitive applies without charging each extra segment for a new "observation".
+Random proposals draw from one generator per (seed, track key), so the result does not depend on how the
+tracks are partitioned: one partition and several give the same library within floating-point tolerance
+(sums are taken in another order), as long as the partitions, concatenated, list the tracks in the same order
+(k-means sees the features in that order).
 
-An extra cut therefore turns an interior sample, explained by the narrow residual density, into an end
-sample explained by the broader goal density; more segments win only where the shapes fit better, and
-neither more nor fewer segments are favoured per se (``tests/test_segment.py`` checks both directions).
-
-Because the retargeted rollout is linear in the primitive's parameters (:mod:`mplib._dmp`),
-
-.. math:: \hat y_m(s) = g\,(1 - p_{11}(s)) + \eta \odot \big(p_{12}(s)\,\nu_m + R(s)\,w_m\big),
-
-with the universal responses R, the free response :math:`p_{11}, p_{12}` and the normalised initial velocity
-:math:`\nu_m`, the residual sum of squares for *all* primitives follows from per-segment sufficient
-statistics (:math:`\|r\|^2`, :math:`b = \tilde R^\top r`) and a Gram matrix that depends on the segment length
-only. The E-step costs :math:`O(S M K)`, independent of the number of samples.
-
-E-step
-------
-The segmentation factorises over segments, so a forward-backward pass over the boundaries (semi-Markov,
-maximum span L) gives every candidate's posterior :math:`\alpha_s` exactly, in log space, without enumerating
-the :math:`2^{|C|}` subsets; the pass is vectorised across tracks. The mixture responsibilities
-:math:`r_{sm}` give the joint weights :math:`\omega_{sm} = \alpha_s r_{sm}`.
-
-M-step
-------
-Closed form: :math:`\lambda_m \propto \sum_s \omega_{sm}`; :math:`[\nu_m, w_m]` by weighted generalised least
-squares; :math:`\sigma^2_m`, goal and speed moments by weighted averages, each with a documented floor. The
-log-likelihood :math:`\sum_{tracks} \log Z` never decreases (a test checks it). Decoding: the Viterbi
-(MAP) segmentation gives the active cut points :math:`d^*` (``n2``) and each segment's most likely primitive.
+Proposals
+---------
+EM from the initial cut points converges to the over-segmented "pieces" optimum when every primitive is
+initialised from pieces. Two proposals are built in (``SegmenterConfig.proposal``): restarts seeded from
+random coarsenings (merged spans) of the initial segmentation, and annealing :math:`p_c` from a small value
+(strong preference for long segments) up to its target over the first iterations of every restart.
+Restarts are compared by their log-likelihood at the target :math:`p_c`.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse
 from numpy.typing import NDArray
 
+from mplib import _kernel as K
+from mplib._config import SegmentationParams, SegmenterConfig
 from mplib._cuts import CutConfig, initial_cuts
-from mplib._dmp import DMPConfig, _phi_free, _table_key, _tables, forcing_scale
-from mplib._library import MotionPrimitiveLibrary, Primitive, describe_primitive, mean_heading_peak
+from mplib._kernel import Candidates, Model, RangeStats, SuffStats, TrackSegmentation, candidate_statistics
+from mplib._library import MotionPrimitiveLibrary
 from mplib._logs import Track
+from mplib._parallel import LocalMapper, Mapper
 from mplib.errors import NotFittedError, ParameterError
 
 __all__ = [
     "SegmenterConfig",
+    "SegmentationParams",
     "ProbabilisticSegmenter",
+    "PartitionState",
     "TrackSegmentation",
     "segment_with_library",
+    "segment_and_log_likelihood",
     "initial_library",
+    "library_from_cuts",
     "candidate_statistics",
 ]
 
 FloatArray = NDArray[np.float64]
-_LOG2PI = math.log(2.0 * math.pi)
 _RESTART_ITER = 8  # EM iterations of each restart before the best one continues
-_RESTART_KEEP = (1.0, 1.0, 0.5, 1.0)  # cut keep probability of each restart's initial segmentation
+_KEEP = {"coarsen": (1.0, 1.0, 0.5, 1.0, 0.35, 0.7), "anneal": (1.0, 1.0, 0.5, 1.0, 0.35, 0.7), "none": (1.0,)}
 
 
-@dataclass(frozen=True)
-class SegmenterConfig:
-    """Hyperparameters of the probabilistic segmentation.
-
-    Parameters
-    ----------
-    n_primitives : int or None
-        Library size M; ``None`` chooses M by BIC over ``bic_range``.
-    bic_range : tuple of int
-        Candidate library sizes for BIC.
-    p_c : float
-        Segment prior parameter of :math:`p(c_s) = (1-p_c)^{c_s} p_c`, in (0, 1].
-    max_span : int
-        Longest candidate segment, in initial segments (L).
-    n_init : int
-        EM restarts; the run with the highest log-likelihood wins (EM only finds a local optimum). Restarts
-        start from k-means (each its own seed) on the initial segmentation, the third on a random coarsening
-        of it that keeps each cut with probability 0.5; each runs 8 iterations, then the best one continues
-        to convergence.
-    max_iter : int
-        Maximum EM iterations.
-    tol : float
-        Convergence tolerance on the change of the log-likelihood per sample [nats].
-    noise_floor : tuple of float
-        Floor of the residual standard deviation (Δθ [rad], Δv [m/s]).
-    goal_floor : tuple of float
-        Floor of the goal standard deviation (Δθ [rad], Δv [m/s]).
-    speed_floor : float
-        Floor of the initial-speed standard deviation [m/s].
-    cuts : CutConfig
-        Initial cut point detector.
-    dmp : DMPConfig
-        DMP representation.
-    """
-
-    n_primitives: int | None = 16
-    bic_range: tuple[int, ...] = (4, 8, 12, 16, 20, 26)
-    p_c: float = 0.5
-    max_span: int = 8
-    n_init: int = 4
-    max_iter: int = 60
-    tol: float = 1e-4  # [nats per sample]
-    noise_floor: tuple[float, float] = (0.002, 0.01)  # [rad], [m/s]
-    goal_floor: tuple[float, float] = (0.01, 0.05)  # [rad], [m/s]
-    speed_floor: float = 0.3  # [m/s]
-    cuts: CutConfig = field(default_factory=CutConfig)
-    dmp: DMPConfig = field(default_factory=DMPConfig)
-
-    def __post_init__(self) -> None:
-        name = type(self).__name__
-        if self.n_primitives is not None and (not isinstance(self.n_primitives, int)
-                                              or isinstance(self.n_primitives, bool)
-                                              or not 1 <= self.n_primitives <= 500):
-            raise ParameterError(f"The 'n_primitives' parameter of {name} must be an int in [1, 500] or None. "
-                                 f"Got {self.n_primitives!r} instead.")
-        if not self.bic_range or any(not isinstance(m, int) or m < 1 for m in self.bic_range):
-            raise ParameterError(f"The 'bic_range' parameter of {name} must be a non-empty tuple of ints >= 1. "
-                                 f"Got {self.bic_range!r} instead.")
-        if not isinstance(self.p_c, (int, float)) or not 0.0 < float(self.p_c) <= 1.0:
-            raise ParameterError(f"The 'p_c' parameter of {name} must be a float in (0, 1]. Got {self.p_c!r} "
-                                 "instead.")
-        if not isinstance(self.max_span, int) or not 1 <= self.max_span <= 50:
-            raise ParameterError(f"The 'max_span' parameter of {name} must be an int in [1, 50]. "
-                                 f"Got {self.max_span!r} instead.")
-        if not isinstance(self.n_init, int) or self.n_init < 1:
-            raise ParameterError(f"The 'n_init' parameter of {name} must be an int >= 1. "
-                                 f"Got {self.n_init!r} instead.")
-        if not isinstance(self.max_iter, int) or self.max_iter < 0:
-            raise ParameterError(f"The 'max_iter' parameter of {name} must be an int >= 0. "
-                                 f"Got {self.max_iter!r} instead.")
-        if not isinstance(self.tol, (int, float)) or not self.tol >= 0:
-            raise ParameterError(f"The 'tol' parameter of {name} must be a float >= 0. Got {self.tol!r} instead.")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Return a JSON-able dictionary."""
-        d = dataclasses.asdict(self)
-        d["cuts"] = dataclasses.asdict(self.cuts)
-        d["dmp"] = self.dmp.to_dict()
-        return d
-
-
-# ------------------------------------------------------------------------------------------------ candidates
+# ------------------------------------------------------------------------------------------------ partitions
 @dataclass(eq=False)
-class _Candidates:
-    """Sufficient statistics of every candidate segment of a set of tracks (S candidates)."""
+class PartitionState:
+    """What stays with one partition between EM iterations: its tracks, cut points and candidates."""
 
-    track: NDArray[np.intp]  # (S,) track index
-    i: NDArray[np.intp]  # (S,) start boundary index
-    span: NDArray[np.intp]  # (S,) j - i
-    a: NDArray[np.intp]  # (S,) start sample within the track
-    b: NDArray[np.intp]  # (S,) end sample within the track
-    n: NDArray[np.intp]  # (S,) samples including both ends
-    n_int: FloatArray  # (S,) interior samples n - 2
-    v_init: FloatArray  # (S,) [m/s]
-    goal: FloatArray  # (S, 2) [rad, m/s]
-    duration: FloatArray  # (S,) [s]
-    eta: FloatArray  # (S, 2)
-    rr: FloatArray  # (S, 2) sum of squared residuals of the goal-only response
-    bvec: FloatArray  # (S, 2, K+1) design^T residual
-    group: NDArray[np.intp]  # (S,) index into lengths / gram
-    lengths: NDArray[np.intp]  # (G,) distinct n
-    gram: FloatArray  # (G, K+1, K+1)
-    n_boundaries: NDArray[np.intp]  # (n_tracks,)
-    boundaries: list[NDArray[np.intp]]  # per track, sample index of each boundary
+    tracks: list[Track]
+    cuts: list[NDArray[np.intp]]
+    cand: Candidates | None  # None for a partition without tracks
 
     @property
-    def size(self) -> int:
-        return int(self.track.shape[0])
+    def n_points(self) -> int:
+        """Samples of the partition's tracks."""
+        return int(sum(t.n for t in self.tracks))
 
 
-def _design(n: int, config: DMPConfig) -> tuple[FloatArray, FloatArray]:
-    """Interior rows (n-2,) of the goal response a(s) and the design [p12(s), R(s)] of shape (n-2, K+1)."""
-    s = np.linspace(0.0, 1.0, n)[1:-1]
-    p11, p12, _, _ = _phi_free(s, config.alpha_y, config.beta_y)
-    rmat = _tables(_table_key(config)).interp(s)
-    return 1.0 - p11, np.concatenate([p12[:, None], rmat], axis=1)
-
-
-def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], max_span: int,
-                         config: DMPConfig) -> _Candidates:
-    """Enumerate the candidate segments of every track and compute their sufficient statistics.
-
-    Parameters
-    ----------
-    tracks : sequence of Track
-        Trajectories.
-    cuts : sequence of ndarray of int
-        Interior candidate cut points of each track (sample indices in [1, n-2]).
-    max_span : int
-        Longest candidate, in initial segments.
-    config : DMPConfig
-        DMP representation.
-    """
-    k1 = config.n_basis + 1
-    tr_l, i_l, sp_l, a_l, b_l = [], [], [], [], []
-    offsets = np.zeros(len(tracks) + 1, dtype=np.intp)
-    boundaries = []
-    for ti, (trk, c) in enumerate(zip(tracks, cuts, strict=True)):
-        bnd = np.unique(np.concatenate([[0], np.asarray(c, dtype=np.intp), [trk.n - 1]]))
-        boundaries.append(bnd)
-        nb = len(bnd)
-        for span in range(1, min(max_span, nb - 1) + 1):
-            i = np.arange(nb - span)
-            tr_l.append(np.full(i.shape, ti))
-            i_l.append(i)
-            sp_l.append(np.full(i.shape, span))
-            a_l.append(bnd[i])
-            b_l.append(bnd[i + span])
-        offsets[ti + 1] = offsets[ti] + trk.n
-    track = np.concatenate(tr_l).astype(np.intp)
-    a = np.concatenate(a_l).astype(np.intp)
-    b = np.concatenate(b_l).astype(np.intp)
-    theta = np.concatenate([t.heading for t in tracks])
-    speed = np.concatenate([t.speed for t in tracks])
-    dts = np.array([t.dt for t in tracks])
-    ga, gb = offsets[track] + a, offsets[track] + b
-    goal = np.stack([theta[gb] - theta[ga], speed[gb] - speed[ga]], axis=1)
-    n = b - a + 1
-    v_init = speed[ga]
-    duration = (n - 1) * dts[track]
-    eta = forcing_scale(goal, np.zeros_like(goal), config)
-    lengths, group = np.unique(n, return_inverse=True)
-    s_count = len(track)
-    rr = np.zeros((s_count, 2))
-    bvec = np.zeros((s_count, 2, k1))
-    gram = np.zeros((len(lengths), k1, k1))
-    order = np.argsort(group, kind="stable")
-    splits = np.flatnonzero(np.diff(group[order])) + 1
-    for gi, members in zip(range(len(lengths)), np.split(order, splits), strict=True):
-        nn = int(lengths[gi])
-        if nn <= 2:
-            continue
-        agoal, design = _design(nn, config)
-        idx = ga[members][:, None] + np.arange(1, nn - 1)[None, :]  # (G, n-2) global sample indices
-        y = np.stack([theta[idx] - theta[ga[members]][:, None], speed[idx] - speed[ga[members]][:, None]],
-                     axis=2)  # (G, n-2, 2)
-        r = y - goal[members][:, None, :] * agoal[None, :, None]
-        # The shared start sample's noise enters every interior sample: residual covariance
-        # σ²(I + 11ᵀ). Whitening it (Sherman-Morrison) only changes the sufficient statistics.
-        c = design.sum(axis=0)  # (K+1,)
-        rsum = r.sum(axis=1)  # (G, 2)
-        denom = 1.0 + (nn - 2)
-        gram[gi] = design.T @ design - np.outer(c, c) / denom
-        rr[members] = np.einsum("gid,gid->gd", r, r) - rsum**2 / denom
-        bvec[members] = np.einsum("gid,ik->gdk", r, design) - rsum[:, :, None] * c[None, None, :] / denom
-    return _Candidates(track=track, i=np.concatenate(i_l).astype(np.intp), span=np.concatenate(sp_l).astype(np.intp),
-                       a=a, b=b, n=n, n_int=np.maximum(n - 2, 0).astype(float), v_init=v_init, goal=goal,
-                       duration=duration, eta=eta, rr=rr, bvec=bvec, group=group.astype(np.intp),
-                       lengths=lengths.astype(np.intp), gram=gram,
-                       n_boundaries=np.array([len(bd) for bd in boundaries], dtype=np.intp),
-                       boundaries=boundaries)
-
-
-# ------------------------------------------------------------------------------------------------ model
-@dataclass(eq=False)
-class _Model:
-    """Mixture parameters (M primitives)."""
-
-    log_prior: FloatArray  # (M,)
-    wt: FloatArray  # (M, 2, K+1): [nu, w]
-    sig2: FloatArray  # (M, 2)
-    gmu: FloatArray  # (M, 2)
-    gs2: FloatArray  # (M, 2)
-    vmu: FloatArray  # (M,)
-    vs2: FloatArray  # (M,)
-    speed_ref: tuple[float, float]  # fixed reference density of v_init (mean, std) [m/s]
-
-    @property
-    def m(self) -> int:
-        return int(self.log_prior.shape[0])
-
-
-def logsumexp(a: FloatArray, axis: int) -> FloatArray:
-    """Log of the sum of exponentials along ``axis`` (all ``-inf`` gives ``-inf``); faster than SciPy's."""
-    top = np.max(a, axis=axis, keepdims=True)
-    top = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - top), axis=axis)) + np.squeeze(top, axis=axis)
-    return np.asarray(out)
-
-
-def _rss(cand: _Candidates, wt: FloatArray) -> FloatArray:
-    """Residual sum of squares (S, M, 2) of every candidate under every retargeted primitive."""
-    cross = np.stack([cand.bvec[:, d, :] @ wt[:, d, :].T for d in range(2)], axis=2)  # (S, M, 2)
-    quad = np.einsum("mdk,gkl,mdl->gmd", wt, cand.gram, wt)  # (G, M, 2)
-    eta = cand.eta[:, None, :]
-    return np.maximum(cand.rr[:, None, :] - 2.0 * eta * cross + eta * eta * quad[cand.group], 0.0)
-
-
-def _log_lik(cand: _Candidates, model: _Model) -> FloatArray:
-    """Log p(s | φ_m) of shape (S, M)."""
-    rss = _rss(cand, model.wt)
-    ll = -0.5 * (cand.n_int[:, None, None] * (_LOG2PI + np.log(model.sig2))[None] + rss / model.sig2[None]
-                 + np.log1p(cand.n_int)[:, None, None])
-    out = ll.sum(axis=2)
-    gd = cand.goal[:, None, :] - model.gmu[None]
-    out += (-0.5 * (_LOG2PI + np.log(model.gs2))[None] - 0.5 * gd * gd / model.gs2[None]).sum(axis=2)
-    vd = cand.v_init[:, None] - model.vmu[None]
-    out += -0.5 * (np.log(model.vs2)[None] + vd * vd / model.vs2[None])
-    mu0, sd0 = model.speed_ref
-    out -= (-math.log(sd0) - 0.5 * ((cand.v_init - mu0) / sd0) ** 2)[:, None]
-    return np.asarray(out)
-
-
-def _segment_log_prior(span: NDArray[np.intp], p_c: float) -> FloatArray:
-    skipped = (span - 1).astype(float)
-    with np.errstate(divide="ignore"):
-        log_q = math.log1p(-p_c) if p_c < 1.0 else -np.inf
-    out = np.where(skipped > 0, skipped * log_q, 0.0) + math.log(p_c)
-    return np.asarray(out, dtype=float)
-
-
-def _dense(cand: _Candidates, values: FloatArray, max_span: int, fill: float = -np.inf) -> FloatArray:
-    nb_max = int(cand.n_boundaries.max())
-    dense = np.full((len(cand.n_boundaries), nb_max, max_span), fill)
-    dense[cand.track, cand.i, cand.span - 1] = values
-    return dense
-
-
-def _forward_backward(cand: _Candidates, seg_score: FloatArray, max_span: int
-                      ) -> tuple[FloatArray, FloatArray]:
-    """Posterior α_s of every candidate (S,) and log Z per track, exact, vectorised across tracks."""
-    ell = _dense(cand, seg_score, max_span)
-    n_tr, nb_max, _ = ell.shape
-    fwd = np.full((n_tr, nb_max), -np.inf)
-    fwd[:, 0] = 0.0
-    for j in range(1, nb_max):
-        spans = np.arange(1, min(max_span, j) + 1)
-        terms = fwd[:, j - spans] + ell[:, j - spans, spans - 1]
-        fwd[:, j] = logsumexp(terms, axis=1)
-    last = cand.n_boundaries - 1
-    log_z = fwd[np.arange(n_tr), last]
-    bwd = np.full((n_tr, nb_max + max_span), -np.inf)
-    bwd[np.arange(n_tr), last] = 0.0
-    for i in range(nb_max - 2, -1, -1):
-        spans = np.arange(1, max_span + 1)
-        terms = ell[:, i, :] + bwd[:, i + spans]
-        val = logsumexp(terms, axis=1)
-        bwd[:, i] = np.where(last == i, 0.0, val)
-    log_alpha = fwd[cand.track, cand.i] + seg_score + bwd[cand.track, cand.i + cand.span] - log_z[cand.track]
-    return np.exp(np.minimum(log_alpha, 0.0)), log_z
-
-
-def _viterbi(cand: _Candidates, seg_score: FloatArray, max_span: int) -> NDArray[np.bool_]:
-    """Boolean mask (S,) of the candidates in each track's MAP segmentation."""
-    ell = _dense(cand, seg_score, max_span)
-    n_tr, nb_max, _ = ell.shape
-    best = np.full((n_tr, nb_max), -np.inf)
-    best[:, 0] = 0.0
-    back = np.zeros((n_tr, nb_max), dtype=np.intp)
-    for j in range(1, nb_max):
-        spans = np.arange(1, min(max_span, j) + 1)
-        terms = best[:, j - spans] + ell[:, j - spans, spans - 1]
-        k = np.argmax(terms, axis=1)
-        best[:, j] = terms[np.arange(n_tr), k]
-        back[:, j] = spans[k]
-    index = _dense(cand, np.arange(cand.size, dtype=float), max_span, fill=-1.0).astype(np.intp)
-    chosen = np.zeros(cand.size, dtype=bool)
-    for t in range(n_tr):
-        j = int(cand.n_boundaries[t]) - 1
-        while j > 0:
-            span = int(back[t, j])
-            chosen[index[t, j - span, span - 1]] = True
-            j -= span
-    return chosen
-
-
-def _e_step(cand: _Candidates, model: _Model, p_c: float, max_span: int
-            ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Return (alpha (S,), resp (S, M), log Z per track, segment scores (S,))."""
-    logp = _log_lik(cand, model) + model.log_prior[None]
-    mix = logsumexp(logp, axis=1)
-    resp = np.exp(logp - mix[:, None])
-    score = mix + _segment_log_prior(cand.span, p_c)
-    alpha, log_z = _forward_backward(cand, score, max_span)
-    return alpha, resp, log_z, score
-
-
-def _m_step(cand: _Candidates, omega: FloatArray, cfg: SegmenterConfig, speed_ref: tuple[float, float],
-            previous: _Model | None = None) -> _Model:
-    """Closed-form weighted refit of the mixture from joint weights ω (S, M)."""
-    m = omega.shape[1]
-    k1 = cand.gram.shape[1]
-    nm = omega.sum(axis=0)  # (M,)
-    alive = nm > 1e-8
-    tiny = 1e-12
-    log_prior = np.log(np.maximum(nm, tiny) / max(nm.sum(), tiny))
-    # [nu, w] by weighted generalised least squares, per primitive and dimension
-    onehot = scipy.sparse.csr_matrix((np.ones(cand.size), (cand.group, np.arange(cand.size))),
-                                     shape=(len(cand.lengths), cand.size))
-    wt = np.zeros((m, 2, k1)) if previous is None else previous.wt.copy()
-    ridge = 1e-9 * np.eye(k1)
-    for d in range(2):
-        u = onehot @ (omega * (cand.eta[:, d] ** 2)[:, None])  # (G, M)
-        h = np.einsum("gm,gkl->mkl", u, cand.gram) + ridge  # (M, K+1, K+1)
-        rhs = (omega * cand.eta[:, d][:, None]).T @ cand.bvec[:, d, :]  # (M, K+1)
-        sol = np.linalg.solve(h[alive], rhs[alive][..., None])[..., 0]
-        wt[alive, d] = sol
-    rss = _rss(cand, wt)  # (S, M, 2)
-    pts = omega.T @ cand.n_int  # (M,)
-    sig2 = np.einsum("sm,smd->md", omega, rss) / np.maximum(pts, tiny)[:, None]
-    floor = np.asarray(cfg.noise_floor) ** 2
-    sig2 = np.where(pts[:, None] > 1e-8, np.maximum(sig2, floor), floor * 100)
-    wsum = np.maximum(nm, tiny)
-    gmu = omega.T @ cand.goal / wsum[:, None]
-    gs2 = np.einsum("sm,smd->md", omega, (cand.goal[:, None, :] - gmu[None]) ** 2) / wsum[:, None]
-    gs2 = np.maximum(gs2, np.asarray(cfg.goal_floor) ** 2)
-    vmu = omega.T @ cand.v_init / wsum
-    vs2 = np.maximum(np.einsum("sm,sm->m", omega, (cand.v_init[:, None] - vmu[None]) ** 2) / wsum,
-                     cfg.speed_floor**2)
-    if previous is not None:  # a component that lost all its weight keeps its last parameters
-        for arr, old in ((sig2, previous.sig2), (gmu, previous.gmu), (gs2, previous.gs2)):
-            arr[~alive] = old[~alive]
-        vmu[~alive], vs2[~alive] = previous.vmu[~alive], previous.vs2[~alive]
-    return _Model(log_prior=log_prior, wt=wt, sig2=sig2, gmu=gmu, gs2=gs2, vmu=vmu, vs2=vs2,
-                  speed_ref=speed_ref)
-
-
-def _segment_weights(cand: _Candidates, sel: NDArray[np.intp]) -> FloatArray:
-    """Each selected segment's own ridge least-squares [ν, w] of shape (len(sel), 2, K+1).
-
-    Segments of one length share their Gram matrix, so there is one factorisation per length; the ridge is
-    relative (1e-3 of the mean diagonal) and the forcing scale η only rescales the solution.
-    """
-    k1 = cand.gram.shape[1]
-    out = np.zeros((len(sel), 2, k1))
-    groups = cand.group[sel]
-    for g in np.unique(groups):
-        rows = np.flatnonzero(groups == g)
-        gram = cand.gram[g]
-        lhs = gram + (1e-3 * np.trace(gram) / k1 + 1e-12) * np.eye(k1)
-        rhs = cand.bvec[sel[rows]].reshape(-1, k1).T  # (K+1, rows*2)
-        sol = np.linalg.solve(lhs, rhs).T.reshape(len(rows), 2, k1)
-        out[rows] = sol / cand.eta[sel[rows]][:, :, None]
-    return out
-
-
-def _segment_shape_features(cand: _Candidates, sel: NDArray[np.intp], config: DMPConfig) -> FloatArray:
-    """Per-segment least-squares shape (normalised rollout at s = 0.2..0.8), shape (len(sel), 8)."""
-    s_probe = np.array([0.2, 0.4, 0.6, 0.8])
-    p11, p12, _, _ = _phi_free(s_probe, config.alpha_y, config.beta_y)
-    design = np.concatenate([p12[:, None], _tables(_table_key(config)).interp(s_probe)], axis=1)  # (4, K+1)
-    w = _segment_weights(cand, sel)  # (n, 2, K+1)
-    feats = w @ design.T + (1.0 - p11)[None, None, :] * (cand.goal[sel] / cand.eta[sel])[:, :, None]
-    return np.asarray(feats.reshape(len(sel), 8))
-
-
-def _random_coarsening(cand: _Candidates, keep: float, rng: np.random.Generator) -> NDArray[np.intp]:
-    """Candidates forming a random segmentation that keeps each initial cut with probability ``keep``."""
-    index = _dense(cand, np.arange(cand.size, dtype=float), int(cand.span.max()), fill=-1.0).astype(np.intp)
-    max_span = int(cand.span.max())
-    out = []
-    for t, nb in enumerate(cand.n_boundaries):
-        i = 0
-        while i < nb - 1:
-            span = 1
-            while span < max_span and i + span < nb - 1 and rng.random() >= keep:
-                span += 1
-            out.append(index[t, i, span - 1])
-            i += span
-    return np.asarray(out, dtype=np.intp)
-
-
-def _initial_model(cand: _Candidates, m: int, cfg: SegmenterConfig, seed: int | None, keep: float = 1.0
-                   ) -> tuple[_Model, FloatArray]:
-    """Build the initial mixture by k-means on the segments of an initial segmentation.
-
-    With ``keep = 1`` the segments are those of the initial cut points (the paper's initialisation); with
-    ``keep < 1`` each initial cut is kept with that probability (a random coarsening), which gives EM a
-    start near long segments when the initial cut points are heavily over-segmented.
-    """
-    from sklearn.cluster import KMeans
-
-    rng = np.random.default_rng(seed)
-    sel = np.flatnonzero(cand.span == 1) if keep >= 1.0 else _random_coarsening(cand, keep, rng)
-    feats = np.column_stack([cand.v_init[sel], cand.goal[sel], np.log(cand.duration[sel]),
-                             _segment_shape_features(cand, sel, cfg.dmp)])
-    feats = (feats - feats.mean(axis=0)) / np.maximum(feats.std(axis=0), 1e-9)
-    n_clusters = min(m, len(sel))
-    labels = KMeans(n_clusters=n_clusters, n_init=1, random_state=seed).fit_predict(feats)
-    omega = np.zeros((cand.size, m))
-    omega[sel, labels] = 1.0
-    speed_ref = _speed_reference(cand)
-    return _m_step(cand, omega, cfg, speed_ref), omega
-
-
-def _speed_reference(cand: _Candidates) -> tuple[float, float]:
-    return float(np.mean(cand.v_init)), max(float(np.std(cand.v_init)), 0.5)
-
-
-def _n_params(m: int, k: int) -> int:
-    return m * (2 * (k + 1) + 2 + 4 + 2) + (m - 1)
-
-
-# ------------------------------------------------------------------------------------------------ results
-@dataclass(frozen=True, eq=False)
-class TrackSegmentation:
-    """The segmentation of one track.
-
-    Attributes
-    ----------
-    key : tuple of str
-        (location, scenario, track_id).
-    n_states : int
-        Samples of the track.
-    initial_cuts : ndarray of int, shape (n1,)
-        Candidate cut points C (sample indices).
-    cuts : ndarray of int, shape (n2,)
-        Active cut points d* (sample indices).
-    bounds : ndarray of int, shape (n2 + 1, 2)
-        Inclusive sample range [a, b] of each segment.
-    labels : ndarray of int, shape (n2 + 1,)
-        Most likely primitive of each segment.
-    posterior : ndarray of shape (n2 + 1,)
-        Posterior probability α_s of each chosen segment (EM), or of its label (EM-GMM).
-    """
-
-    key: tuple[str, str, str]
-    n_states: int
-    initial_cuts: NDArray[np.intp]
-    cuts: NDArray[np.intp]
-    bounds: NDArray[np.intp]
-    labels: NDArray[np.intp]
-    posterior: FloatArray
-
-    @property
-    def n1(self) -> int:
-        """Number of initial (candidate) cut points."""
-        return int(len(self.initial_cuts))
-
-    @property
-    def n2(self) -> int:
-        """Number of active cut points."""
-        return int(len(self.cuts))
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able summary."""
-        return {"location": self.key[0], "scenario": self.key[1], "track_id": self.key[2],
-                "n_states": self.n_states, "n1": self.n1, "n2": self.n2, "cuts": self.cuts.tolist(),
-                "labels": self.labels.tolist(), "posterior": np.round(self.posterior, 4).tolist()}
-
-
-def _decode(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], cand: _Candidates, model: _Model,
-            p_c: float, max_span: int) -> tuple[list[TrackSegmentation], FloatArray, NDArray[np.bool_]]:
-    alpha, resp, log_z, score = _e_step(cand, model, p_c, max_span)
-    chosen = _viterbi(cand, score, max_span)
-    out = []
-    idx_by_track = np.split(np.flatnonzero(chosen)[np.argsort(cand.track[chosen], kind="stable")],
-                            np.cumsum(np.bincount(cand.track[chosen], minlength=len(tracks)))[:-1])
-    for t, (trk, c) in enumerate(zip(tracks, cuts, strict=True)):
-        sel = idx_by_track[t]
-        sel = sel[np.argsort(cand.a[sel])]
-        bounds = np.stack([cand.a[sel], cand.b[sel]], axis=1)
-        out.append(TrackSegmentation(key=trk.key, n_states=trk.n, initial_cuts=np.asarray(c, dtype=np.intp),
-                                     cuts=cand.a[sel][1:].astype(np.intp), bounds=bounds.astype(np.intp),
-                                     labels=np.argmax(resp[sel], axis=1).astype(np.intp),
-                                     posterior=alpha[sel]))
-    return out, log_z, chosen
-
-
-def _library_from_model(model: _Model, cand: _Candidates, omega: FloatArray, chosen: NDArray[np.bool_],
-                        resp: FloatArray, cfg: SegmenterConfig, dt: float, provenance: dict[str, Any]
-                        ) -> MotionPrimitiveLibrary:
-    """Turn mixture parameters into library primitives, with training ranges from the MAP segments."""
-    m = model.m
-    hard = np.argmax(resp, axis=1)
-    k = cfg.dmp.n_basis
-    nm = omega.sum(axis=0)
-    prims = []
-    # per-segment LS weights give the spread of the shape within a primitive
-    sel_all = np.flatnonzero(chosen)
-    seg_w = _segment_weights(cand, sel_all)
-    for j in range(m):
-        mine = sel_all[hard[sel_all] == j]
-        if len(mine) >= 1:
-            goals, durs = cand.goal[mine], cand.duration[mine]
-            gmin, gmax = goals.min(axis=0), goals.max(axis=0)
-            dmin, dmax = float(durs.min()), float(durs.max())
-            wstd = seg_w[hard[sel_all] == j].std(axis=0)[:, 1:]
-            dmean, dstd = float(durs.mean()), float(durs.std())
-        else:
-            sd = np.sqrt(model.gs2[j])
-            gmin, gmax = model.gmu[j] - 2 * sd, model.gmu[j] + 2 * sd
-            w_dur = omega[:, j] / max(nm[j], 1e-12)
-            dmean = float(w_dur @ cand.duration) if nm[j] > 1e-8 else float(np.median(cand.duration))
-            dstd = 0.5 * dmean
-            dmin, dmax = max(dmean - dstd, 0.5), dmean + dstd
-            wstd = np.zeros((2, k))
-        dmin = max(dmin, 1e-3)
-        dmax = max(dmax, dmin)
-        peak = mean_heading_peak(cfg.dmp, model.wt[j, :, 1:], model.wt[j, :, 0], model.gmu[j],
-                                 max(dmean, 1e-2), dt)
-        prims.append(Primitive(
-            weights=model.wt[j, :, 1:].copy(), weights_std=wstd, v_init_mean=float(model.vmu[j]),
-            v_init_std=float(math.sqrt(model.vs2[j])), yd0_mean=model.wt[j, :, 0].copy(),
-            goal_mean=model.gmu[j].copy(), goal_std=np.sqrt(model.gs2[j]), goal_min=gmin, goal_max=gmax,
-            duration_mean=dmean, duration_std=dstd, duration_min=dmin, duration_max=dmax,
-            n_segments=float(nm[j]), noise_std=np.sqrt(model.sig2[j]),
-            description=describe_primitive(model.gmu[j], float(model.vmu[j]), dmean, peak)))
-    prov = dict(provenance)
-    prov["segmentation"] = {"p_c": cfg.p_c, "max_span": cfg.max_span, "speed_ref": list(model.speed_ref),
-                            "cuts": dataclasses.asdict(cfg.cuts), "goal_std": model.gs2.tolist()}
-    return MotionPrimitiveLibrary(cfg.dmp, prims, np.exp(model.log_prior), dt, prov)
-
-
-def _model_from_library(lib: MotionPrimitiveLibrary) -> _Model:
-    seg = lib.provenance.get("segmentation", {})
-    prims = lib.primitives
-    wt = np.stack([np.concatenate([p.yd0_mean[:, None], p.weights], axis=1) for p in prims])
-    speed_ref = tuple(seg.get("speed_ref", (float(np.mean([p.v_init_mean for p in prims])), 5.0)))
-    return _Model(log_prior=np.log(np.maximum(lib.prior, 1e-300)), wt=wt,
-                  sig2=np.stack([p.noise_std**2 for p in prims]),
-                  gmu=np.stack([p.goal_mean for p in prims]),
-                  gs2=np.stack([np.maximum(p.goal_std, 1e-3) ** 2 for p in prims]),
-                  vmu=np.array([p.v_init_mean for p in prims]),
-                  vs2=np.array([max(p.v_init_std, 0.1) ** 2 for p in prims]),
-                  speed_ref=(float(speed_ref[0]), float(speed_ref[1])))
-
-
-# ------------------------------------------------------------------------------------------------ estimator
-def _check_tracks(tracks: Sequence[Track]) -> None:
-    if len(tracks) == 0:
-        raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
-
-
-def _resolve_cuts(tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None, cut_config: CutConfig
-                  ) -> list[NDArray[np.intp]]:
+def _check_cuts(tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None, cut_config: CutConfig
+                ) -> list[NDArray[np.intp]]:
     if candidate_cuts is None:
-        return [initial_cuts(t, cut_config) for t in tracks]
+        return [np.asarray(initial_cuts(t, cut_config), dtype=np.intp) for t in tracks]
     if len(candidate_cuts) != len(tracks):
         raise ParameterError(f"'candidate_cuts' must hold one array per track ({len(tracks)}). "
                              f"Got {len(candidate_cuts)} instead.")
@@ -668,15 +106,84 @@ def _resolve_cuts(tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None,
     return out
 
 
+def prepare_partition(partition: Any, load: Callable[[Any], Any], cuts: CutConfig, max_span: int,
+                      dmp: Any, residual_corr: float | tuple[float, float] = 0.0) -> PartitionState:
+    """Load one partition and compute its candidate statistics (runs where the partition lives).
+
+    ``load(partition)`` returns a list of :class:`mplib.Track`, or a pair ``(tracks, candidate_cuts)``.
+    """
+    loaded = load(partition)
+    if isinstance(loaded, tuple) and len(loaded) == 2 and not isinstance(loaded[0], Track):
+        tracks, given = loaded
+    else:
+        tracks, given = loaded, None
+    tracks = list(tracks)
+    if not tracks:
+        return PartitionState(tracks=[], cuts=[], cand=None)
+    cut_list = _check_cuts(tracks, given, cuts)
+    cand = K.candidate_statistics(tracks, cut_list, max_span, dmp, residual_corr)
+    return PartitionState(tracks=tracks, cuts=cut_list, cand=cand)
+
+
+def _given(partition: tuple[Sequence[Track], Sequence[Any] | None]) -> tuple[Sequence[Track], Any]:
+    """Return the partition itself: the ``load`` of :meth:`ProbabilisticSegmenter.fit`, ``(tracks, cuts)``."""
+    return partition
+
+
+def partition_summary(state: PartitionState) -> dict[str, Any]:
+    """Track count, samples, sample steps and initial-speed moments of a partition."""
+    cand = state.cand
+    return {"n_tracks": len(state.tracks), "n_points": state.n_points,
+            "dt": np.array([t.dt for t in state.tracks]),
+            "speed": K.speed_moments(cand) if cand is not None else np.zeros(3),
+            "n_single": int(np.sum(cand.span == 1)) if cand is not None else 0}
+
+
+def partition_init_features(state: PartitionState, keep: float, seed: int | None, dmp: Any) -> FloatArray:
+    """k-means features (n, 11) of the partition's initial (or randomly coarsened) segmentation."""
+    assert state.cand is not None
+    sel = K.init_selection(state.cand, keep, seed)
+    return K.init_features(state.cand, sel, dmp)
+
+
+def partition_init_stats(state: PartitionState, keep: float, seed: int | None, dmp: Any, centers: FloatArray,
+                         loc: FloatArray, scale: FloatArray) -> SuffStats:
+    """Assign the partition's initial segments to the nearest k-means centre; return their statistics."""
+    assert state.cand is not None
+    sel = K.init_selection(state.cand, keep, seed)
+    feats = (K.init_features(state.cand, sel, dmp) - loc) / scale
+    d2 = ((feats[:, None, :] - centers[None, :, :]) ** 2).sum(axis=2)
+    return K.hard_stats(state.cand, sel, np.argmin(d2, axis=1), centers.shape[0])
+
+
+def partition_em_stats(state: PartitionState, model: Model, p_c: float, max_span: int) -> SuffStats:
+    """E-step on one partition; returns its M-step statistics with ``log_lik`` = Σ log Z [nats]."""
+    assert state.cand is not None
+    est = K.e_step(state.cand, model, p_c, max_span, moments=model.rank > 0)
+    st = K.suff_stats(state.cand, est.alpha[:, None] * est.resp, model.rank, est.ez, est.ezz)
+    st.log_lik = float(est.log_z.sum())
+    st.n_points = float(state.n_points)
+    return st
+
+
+def partition_decode(state: PartitionState, model: Model, p_c: float, max_span: int
+                     ) -> tuple[list[TrackSegmentation], float, RangeStats]:
+    """MAP segmentation of the partition's tracks, their total log-likelihood and training ranges."""
+    assert state.cand is not None
+    segs, log_z, ranges = K.decode(state.tracks, state.cuts, state.cand, model, p_c, max_span)
+    return segs, float(log_z.sum()), ranges
+
+
+# ------------------------------------------------------------------------------------------------ estimator
 class ProbabilisticSegmenter:
     """EM segmentation of tracks into motion primitives, learning the library jointly (Sec. III-C).
 
     Parameters
     ----------
-    config : SegmenterConfig
-        Hyperparameters.
+    config : SegmenterConfig, optional
+        Hyperparameters (``config.n_primitives`` is the library size M); the defaults when omitted.
     seed : int or None
-        Seed of the k-means initialisation; the same seed gives the same library.
+        Seed of the k-means initialisation and the random proposals; the same seed gives the same library.
     progress : bool
         Show a progress bar over EM iterations (stderr) with the log-likelihood.
 
@@ -685,13 +192,15 @@ class ProbabilisticSegmenter:
     library_ : MotionPrimitiveLibrary
         The learned library.
     segmentations_ : list of TrackSegmentation
-        The MAP segmentation of every training track.
+        The MAP segmentation of every training track (in partition order).
+    n_primitives_ : int
+        The library size M (chosen by BIC when ``config.n_primitives`` is None).
     log_likelihood_ : list of float
-        Log-likelihood after each E-step [nats].
+        Log-likelihood after each E-step of the winning run [nats].
     n_iter_ : int
     converged_ : bool
     bic_ : dict of int to float
-        BIC per library size (only when ``config.n_primitives`` is None).
+        BIC per library size tried.
     """
 
     def __init__(self, config: SegmenterConfig | None = None, *, seed: int | None = None,
@@ -700,101 +209,193 @@ class ProbabilisticSegmenter:
         self.seed = seed
         self.progress = progress
 
+    # ------------------------------------------------------------------ public
     def fit(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None = None,
             provenance: dict[str, Any] | None = None) -> ProbabilisticSegmenter:
-        """Learn the library and segment ``tracks``; returns ``self``."""
+        """Learn the library and segment ``tracks``; returns ``self``.
+
+        The same code path as :meth:`fit_partitions` with one partition on a :class:`LocalMapper`.
+
+        Parameters
+        ----------
+        tracks : sequence of Track
+            Training tracks.
+        candidate_cuts : sequence of ndarray of int, optional
+            Candidate cut points per track (sample indices in [1, n-2]); the initial cut points by default.
+        provenance : dict, optional
+            Extra entries for the library's provenance record.
+        """
+        if len(tracks) == 0:
+            raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
+        return self.fit_partitions([(list(tracks), candidate_cuts)], _given, LocalMapper(), provenance=provenance)
+
+    def fit_partitions(self, partitions: Sequence[Any], load: Callable[[Any], Any], mapper: Mapper | None = None,
+                       *, provenance: dict[str, Any] | None = None) -> ProbabilisticSegmenter:
+        """Learn from partitioned logs by map-reduce; returns ``self``.
+
+        Stable API (used by the distributed mapper and ``mplib learn --workers``).
+
+        Parameters
+        ----------
+        partitions : sequence
+            Opaque partition descriptors (file names, shard ids, ...), one per partition, in track order.
+        load : callable
+            ``load(partition) -> list[Track]`` (or ``(tracks, candidate_cuts)``), run by
+            ``mapper.place`` where the partition lives; must be picklable for a remote mapper (a
+            module-level function or a :func:`functools.partial` of one). A partition may hold no track.
+        mapper : Mapper, optional
+            Where the per-partition work runs (:class:`mplib._parallel.LocalMapper` by default). Each EM
+            iteration maps one function over the placed partitions and reduces
+            :class:`mplib._kernel.SuffStats` (kilobytes, independent of the number of tracks).
+        provenance : dict, optional
+            Extra entries for the library's provenance record.
+
+        Notes
+        -----
+        The result equals :meth:`fit` on the concatenated tracks within floating-point tolerance.
+        """
         from threadpoolctl import threadpool_limits
 
         # the products here are thin (S x K by K x M): one BLAS thread is as fast on a quiet machine and
         # several times faster on a busy one
         with threadpool_limits(limits=1, user_api="blas"):
-            return self._fit(tracks, candidate_cuts, provenance)
+            return self._fit(list(partitions), load, mapper if mapper is not None else LocalMapper(),
+                             provenance)
 
-    def _fit(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None,
+    def segment(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None = None
+                ) -> list[TrackSegmentation]:
+        """Segment new tracks with the learned library (MAP segmentation)."""
+        self._check_fitted()
+        return segment_with_library(self.library_, tracks, candidate_cuts)
+
+    def score(self, tracks: Sequence[Track]) -> float:
+        """Held-out log-likelihood per sample of ``tracks`` under the learned library [nats]."""
+        self._check_fitted()
+        _, log_z = segment_and_log_likelihood(self.library_, tracks)
+        return float(log_z.sum() / sum(t.n for t in tracks))
+
+    # ------------------------------------------------------------------ internals
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "library_"):
+            raise NotFittedError("This ProbabilisticSegmenter is not fitted yet; call fit(tracks) first.")
+
+    def _fit(self, partitions: list[Any], load: Callable[[Any], Any], mapper: Mapper,
              provenance: dict[str, Any] | None) -> ProbabilisticSegmenter:
         cfg = self.config if self.config is not None else SegmenterConfig()
         if not isinstance(cfg, SegmenterConfig):
             raise ParameterError(f"The 'config' parameter of ProbabilisticSegmenter must be a SegmenterConfig. "
                                  f"Got {type(cfg).__name__} instead.")
-        _check_tracks(tracks)
+        if not partitions:
+            raise ParameterError("Segmentation needs at least one partition. Got 0 instead.")
         started = time.perf_counter()
-        cuts = _resolve_cuts(tracks, candidate_cuts, cfg.cuts)
-        cand = candidate_statistics(tracks, cuts, cfg.max_span, cfg.dmp)
-        n_points = float(sum(t.n for t in tracks))
+        prep = functools.partial(prepare_partition, load=load, cuts=cfg.cuts, max_span=cfg.max_span, dmp=cfg.dmp,
+                                 residual_corr=cfg.residual_corr)
+        placed = mapper.place(prep, partitions)
+        summaries = mapper.map(partition_summary, placed)
+        handles = [h for h, s in zip(placed, summaries, strict=True) if s["n_tracks"] > 0]
+        n_tracks = int(sum(s["n_tracks"] for s in summaries))
+        if n_tracks == 0:
+            raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
+        n_points = float(sum(s["n_points"] for s in summaries))
+        n_single = int(sum(s["n_single"] for s in summaries))
+        speed_ref = K.speed_reference(np.sum([s["speed"] for s in summaries], axis=0))
+        dt = round(float(np.median(np.concatenate([s["dt"] for s in summaries]))), 9)
         sizes = [cfg.n_primitives] if cfg.n_primitives is not None else list(cfg.bic_range)
+        if cfg.n_primitives is not None and cfg.n_primitives > n_single:
+            raise ParameterError(f"{cfg.n_primitives} primitives were asked for, but the tracks hold only "
+                                 f"{n_single} initial segments.")
+        sizes = [m for m in sizes if m <= n_single] or [max(1, n_single)]
         self.bic_: dict[int, float] = {}
-        best: tuple[float, Any] | None = None
+        best: tuple[float, tuple[Model, list[float], int, bool]] | None = None
         seeds = np.random.SeedSequence(self.seed).generate_state(cfg.n_init)
+        keeps = _KEEP[cfg.proposal]
         for m in sizes:
             # every restart runs a few iterations; the best one continues to convergence
-            runs = [self._run_em(cand, m, cfg, n_points,
-                                 _initial_model(cand, m, cfg, int(sd), _RESTART_KEEP[r % len(_RESTART_KEEP)])[0],
-                                 min(cfg.max_iter, _RESTART_ITER) if cfg.n_init > 1 else cfg.max_iter,
-                                 f"EM M={m} init {r + 1}/{cfg.n_init}")
-                    for r, sd in enumerate(seeds)]
-            run = max(runs, key=lambda r: r[1][-1])
+            runs = []
+            for r, sd in enumerate(seeds):
+                keep = keeps[r % len(keeps)]
+                model0 = self._initial(mapper, handles, m, cfg, int(sd), keep, speed_ref)
+                runs.append(self._run_em(mapper, handles, cfg, n_points, model0,
+                                         min(cfg.max_iter, _RESTART_ITER) if cfg.n_init > 1 else cfg.max_iter,
+                                         f"EM M={m} init {r + 1}/{cfg.n_init}", anneal=cfg.proposal == "anneal"))
+            run = max(runs, key=lambda rr: rr[1][-1])
             if cfg.n_init > 1 and not run[3] and cfg.max_iter > run[2]:
-                more = self._run_em(cand, m, cfg, n_points, run[0], cfg.max_iter - run[2], f"EM M={m}")
+                more = self._run_em(mapper, handles, cfg, n_points, run[0], cfg.max_iter - run[2], f"EM M={m}",
+                                    anneal=False)
                 run = (more[0], run[1] + more[1], run[2] + more[2], more[3])
-            bic = -2.0 * run[1][-1] + _n_params(m, cfg.dmp.n_basis) * math.log(n_points)
+            bic = -2.0 * run[1][-1] + K.n_params(m, cfg.dmp.n_basis, cfg.rank) * math.log(n_points)
             self.bic_[m] = bic
             if best is None or bic < best[0]:
                 best = (bic, run)
         assert best is not None
         model, history, n_iter, converged = best[1]
+        decoded = mapper.map(partition_decode, handles, model, cfg.p_c, cfg.max_span)
+        segs = [s for part in decoded for s in part[0]]
+        ranges = RangeStats.total([part[2] for part in decoded])
+        prov: dict[str, Any] = {"method": "probs", "seed": self.seed, "config": cfg.to_dict(), "n_tracks": n_tracks,
+                                "n_states": int(n_points), "n_partitions": len(partitions), "n_iter": n_iter,
+                                "converged": converged, "log_likelihood": history[-1],
+                                "fit_seconds": round(time.perf_counter() - started, 3)}
+        if cfg.n_primitives is None:
+            prov["bic"] = {str(k): v for k, v in self.bic_.items()}
+        prov.update(provenance or {})
+        self.library_: MotionPrimitiveLibrary = K.library_from_model(model, ranges, cfg, dt, prov)
+        self.segmentations_: list[TrackSegmentation] = segs
+        self.n_primitives_ = model.m
         self.log_likelihood_ = history
         self.n_iter_ = n_iter
         self.converged_ = converged
-        segs, _, chosen = _decode(tracks, cuts, cand, model, cfg.p_c, cfg.max_span)
-        alpha, resp, _, _ = _e_step(cand, model, cfg.p_c, cfg.max_span)
-        omega = alpha[:, None] * resp
-        prov = {"method": "probs", "seed": self.seed, "config": cfg.to_dict(), "n_tracks": len(tracks),
-                "n_states": int(n_points), "n_iter": n_iter, "converged": converged,
-                "log_likelihood": history[-1], "fit_seconds": round(time.perf_counter() - started, 3)}
-        if self.bic_ and cfg.n_primitives is None:
-            prov["bic"] = {str(k): v for k, v in self.bic_.items()}
-        prov.update(provenance or {})
-        dt = round(float(np.median([t.dt for t in tracks])), 9)
-        self.library_ = _library_from_model(model, cand, omega, chosen, resp, cfg, dt, prov)
-        self.segmentations_ = segs
         self._model = model
-        self._cfg = cfg
         return self
 
-    def _run_em(self, cand: _Candidates, m: int, cfg: SegmenterConfig, n_points: float, model: _Model,
-                max_iter: int, desc: str) -> tuple[_Model, list[float], int, bool]:
+    def _initial(self, mapper: Mapper, handles: list[Any], m: int, cfg: SegmenterConfig, seed: int, keep: float,
+                 speed_ref: tuple[float, float]) -> Model:
+        """k-means on the gathered features of an initial segmentation; statistics reduce for the M-step."""
+        from sklearn.cluster import KMeans
+
+        feats = np.concatenate(mapper.map(partition_init_features, handles, keep, seed, cfg.dmp))
+        loc = feats.mean(axis=0)
+        scale = np.maximum(feats.std(axis=0), 1e-9)
+        km = KMeans(n_clusters=min(m, len(feats)), n_init=1, random_state=seed).fit((feats - loc) / scale)
+        centers = np.asarray(km.cluster_centers_)
+        if centers.shape[0] < m:  # fewer segments than primitives: the spare primitives start empty
+            centers = np.concatenate([centers, np.full((m - centers.shape[0], centers.shape[1]), np.inf)])
+        st = SuffStats.total(mapper.map(partition_init_stats, handles, keep, seed, cfg.dmp, centers, loc, scale))
+        return K.initial_from_hard(st, cfg, speed_ref, cfg.rank)
+
+    def _run_em(self, mapper: Mapper, handles: list[Any], cfg: SegmenterConfig, n_points: float, model: Model,
+                max_iter: int, desc: str, *, anneal: bool) -> tuple[Model, list[float], int, bool]:
         """Run EM from ``model``; returns (model, log-likelihood per E-step, E-steps, converged)."""
         from tqdm.auto import tqdm
 
         history: list[float] = []
         converged = False
         bar = tqdm(total=max_iter, desc=desc, disable=not self.progress, leave=False, unit="it")
+        n_anneal = cfg.anneal_iter if anneal else 0
         it = 0
         try:
             for it in range(1, max_iter + 1):  # noqa: B007
-                alpha, resp, log_z, _ = _e_step(cand, model, cfg.p_c, cfg.max_span)
-                history.append(float(log_z.sum()))
+                p_c = cfg.p_c
+                if it <= n_anneal:  # geometric schedule from anneal_start up to p_c
+                    start = min(cfg.anneal_start, cfg.p_c)
+                    p_c = start * (cfg.p_c / start) ** ((it - 1) / n_anneal)
+                st = SuffStats.total(mapper.map(partition_em_stats, handles, model, p_c, cfg.max_span))
+                history.append(st.log_lik)
                 bar.update(1)
                 bar.set_postfix(loglik=f"{history[-1]:.1f}")
-                if len(history) > 1 and abs(history[-1] - history[-2]) / n_points < cfg.tol:
+                if it > n_anneal + 1 and abs(history[-1] - history[-2]) / n_points < cfg.tol:
                     converged = True
                     break
-                model = _m_step(cand, alpha[:, None] * resp, cfg, model.speed_ref, previous=model)
+                model = K.m_step(st, cfg, model.speed_ref, cfg.rank, previous=model)
         finally:
             bar.close()
-        if not history:
-            _, _, log_z, _ = _e_step(cand, model, cfg.p_c, cfg.max_span)
-            history.append(float(log_z.sum()))
+        if not history or it <= n_anneal:  # the last E-step ran under an annealed p_c: score at the target
+            st = SuffStats.total(mapper.map(partition_em_stats, handles, model, cfg.p_c, cfg.max_span))
+            history.append(st.log_lik)
         return model, history, it, converged
 
-    def segment(self, tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None = None
-                ) -> list[TrackSegmentation]:
-        """Segment new tracks with the learned library (MAP segmentation)."""
-        if not hasattr(self, "library_"):
-            raise NotFittedError("This ProbabilisticSegmenter is not fitted yet; call fit(tracks) first.")
-        return segment_with_library(self.library_, tracks, candidate_cuts)
 
-
+# ------------------------------------------------------------------------------------------------ library use
 def segment_with_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track],
                          candidate_cuts: Sequence[Any] | None = None, *, p_c: float | None = None,
                          max_span: int | None = None) -> list[TrackSegmentation]:
@@ -803,8 +404,7 @@ def segment_with_library(library: MotionPrimitiveLibrary, tracks: Sequence[Track
     Parameters
     ----------
     library : MotionPrimitiveLibrary
-        A library learned by :class:`ProbabilisticSegmenter` (or any library: missing segmentation
-        parameters fall back to the defaults).
+        A library; its ``segmentation`` parameters (p_c, span, cut detector, likelihood) are used.
     tracks : sequence of Track
         Trajectories.
     candidate_cuts : sequence of ndarray of int, optional
@@ -819,15 +419,14 @@ def segment_and_log_likelihood(library: MotionPrimitiveLibrary, tracks: Sequence
                                candidate_cuts: Sequence[Any] | None = None, *, p_c: float | None = None,
                                max_span: int | None = None) -> tuple[list[TrackSegmentation], FloatArray]:
     """Like :func:`segment_with_library`, also returning each track's log-likelihood log Z, shape (n_tracks,)."""
-    _check_tracks(tracks)
-    seg = library.provenance.get("segmentation", {})
-    defaults = SegmenterConfig()
-    cut_cfg = CutConfig(**seg["cuts"]) if "cuts" in seg else defaults.cuts
-    pc = float(p_c if p_c is not None else seg.get("p_c", defaults.p_c))
-    span = int(max_span if max_span is not None else seg.get("max_span", defaults.max_span))
-    cuts = _resolve_cuts(tracks, candidate_cuts, cut_cfg)
-    cand = candidate_statistics(tracks, cuts, span, library.config)
-    segs, log_z, _ = _decode(tracks, cuts, cand, _model_from_library(library), pc, span)
+    if len(tracks) == 0:
+        raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
+    seg = library.segmentation
+    pc = float(p_c if p_c is not None else seg.p_c)
+    span = int(max_span if max_span is not None else seg.max_span)
+    cuts = _check_cuts(tracks, candidate_cuts, seg.cuts)
+    cand = K.candidate_statistics(tracks, cuts, span, library.config, seg.residual_corr)
+    segs, log_z, _ = K.decode(tracks, cuts, cand, K.model_from_library(library), pc, span)
     return segs, log_z
 
 
@@ -844,19 +443,82 @@ def initial_library(tracks: Sequence[Track] | None = None, *, n_primitives: int 
     seed : int or None
         k-means seed.
     config : SegmenterConfig, optional
-        Cut and DMP settings.
+        Cut and DMP settings (fixed-shape likelihood).
     """
+    import dataclasses
+
+    from sklearn.cluster import KMeans
+
     from mplib._logs import load_logs
 
     cfg = config if config is not None else SegmenterConfig(n_primitives=n_primitives)
+    cfg = dataclasses.replace(cfg, likelihood="fixed")
     if tracks is None:
         tracks, _ = load_logs()
-    _check_tracks(tracks)
-    cuts = _resolve_cuts(tracks, None, cfg.cuts)
-    cand = candidate_statistics(tracks, cuts, 1, cfg.dmp)
-    model, omega = _initial_model(cand, n_primitives, cfg, seed)
-    alpha, resp, _, score = _e_step(cand, model, cfg.p_c, 1)
-    chosen = np.ones(cand.size, dtype=bool)
+    if len(tracks) == 0:
+        raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
+    cuts = _check_cuts(tracks, None, cfg.cuts)
+    cand = K.candidate_statistics(tracks, cuts, 1, cfg.dmp, cfg.residual_corr)
+    sel = K.init_selection(cand, 1.0, seed)
+    feats = K.init_features(cand, sel, cfg.dmp)
+    feats = (feats - feats.mean(axis=0)) / np.maximum(feats.std(axis=0), 1e-9)
+    labels = KMeans(n_clusters=min(n_primitives, len(sel)), n_init=1, random_state=seed).fit_predict(feats)
+    speed_ref = K.speed_reference(K.speed_moments(cand))
+    model = K.initial_from_hard(K.hard_stats(cand, sel, labels, n_primitives), cfg, speed_ref, 0)
+    counts = np.bincount(labels, minlength=n_primitives).astype(float)
     dt = round(float(np.median([t.dt for t in tracks])), 9)
     prov = {"method": "kmeans-initial", "seed": seed, "n_tracks": len(tracks), "config": cfg.to_dict()}
-    return _library_from_model(model, cand, omega, chosen, omega, cfg, dt, prov)
+    return K.library_from_model(model, K.range_stats(cand, sel, labels, counts), cfg, dt, prov)
+
+
+def library_from_cuts(tracks: Sequence[Track], cuts: Sequence[Any], n_primitives: int, *, seed: int | None = 0,
+                      config: SegmenterConfig | None = None, provenance: dict[str, Any] | None = None
+                      ) -> tuple[MotionPrimitiveLibrary, list[TrackSegmentation], FloatArray]:
+    """Library from a fixed segmentation: k-means on the segments' parameters, one fixed-shape M-step.
+
+    Parameters
+    ----------
+    tracks : sequence of Track
+    cuts : sequence of ndarray of int
+        The cut points of every track (all kept).
+    n_primitives : int
+        Library size M (at most the number of segments).
+    seed : int or None
+        k-means seed.
+    config : SegmenterConfig, optional
+        DMP representation, floors and the segment prior the library carries.
+    provenance : dict, optional
+
+    Returns
+    -------
+    library : MotionPrimitiveLibrary
+    segmentations : list of TrackSegmentation
+        The given segmentation, each segment labelled by its most likely primitive.
+    log_z : ndarray of shape (n_tracks,)
+        Log-likelihood of each track under that segmentation [nats] (segment likelihoods marginalised over
+        the primitives; no segment prior).
+    """
+    import dataclasses
+
+    from sklearn.cluster import KMeans
+
+    cfg = dataclasses.replace(config if config is not None else SegmenterConfig(), likelihood="fixed")
+    cut_list = _check_cuts(tracks, cuts, cfg.cuts)
+    cand = K.candidate_statistics(tracks, cut_list, 1, cfg.dmp, cfg.residual_corr)
+    sel = np.flatnonzero(cand.span == 1)
+    if n_primitives > len(sel):
+        raise ParameterError(f"{n_primitives} primitives were asked for, but the tracks hold only {len(sel)} "
+                             "segments.")
+    feats = K.init_features(cand, sel, cfg.dmp)
+    feats = (feats - feats.mean(axis=0)) / np.maximum(feats.std(axis=0), 1e-9)
+    labels = KMeans(n_clusters=n_primitives, n_init=1, random_state=seed).fit_predict(feats)
+    speed_ref = K.speed_reference(K.speed_moments(cand))
+    model = K.initial_from_hard(K.hard_stats(cand, sel, labels, n_primitives), cfg, speed_ref, 0)
+    # with p_c = 1 and span 1 the only segmentation is the given one: log Z is its likelihood
+    segs, log_z, ranges = K.decode(tracks, cut_list, cand, model, 1.0, 1)
+    dt = round(float(np.median([t.dt for t in tracks])), 9)
+    prov = {"method": "fixed-cuts", "seed": seed, "n_tracks": len(tracks), "config": cfg.to_dict()}
+    prov.update(provenance or {})
+    # the library segments new tracks at given cuts only (span 1, p_c = 1: no segment prior)
+    lib_cfg = dataclasses.replace(cfg, max_span=1, p_c=1.0)
+    return K.library_from_model(model, ranges, lib_cfg, dt, prov), segs, log_z

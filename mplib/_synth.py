@@ -73,7 +73,8 @@ def _true_batch(config: DMPConfig, dt: float) -> DMPBatch:
 
 def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = (3, 6),
                    spurious_per_segment: float = 1.0, heading_noise: float = 0.003, speed_noise: float = 0.03,
-                   dt: float = 0.1, seed: int | None = 0, config: DMPConfig | None = None) -> PlantedTracks:
+                   dt: float = 0.1, seed: int | None = 0, config: DMPConfig | None = None,
+                   amplitude_spread: float = 0.0, peak_cuts: bool = False) -> PlantedTracks:
     """Generate tracks made of known primitives.
 
     Parameters
@@ -92,6 +93,13 @@ def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = 
         Random seed.
     config : DMPConfig, optional
         DMP representation used to generate the segments.
+    amplitude_spread : float
+        Each segment's forcing term (its shape, not its goal) is scaled by a factor drawn uniformly from
+        [1 − a, 1 + a]: a primitive then generates a family of shapes, e.g. lane changes of different
+        heading peaks (0: one shape per primitive, up to goal and duration).
+    peak_cuts : bool
+        Add a spurious candidate cut at the heading peak of every lane change (where the heading rate
+        changes sign, as the initial cut detector finds it on real lane changes).
     """
     rng = np.random.default_rng(seed)
     cfg = config if config is not None else DMPConfig()
@@ -117,7 +125,8 @@ def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = 
             dur = float(np.round(truth.duration[m] * rng.uniform(0.8, 1.2) / dt) * dt)
             eta = forcing_scale(goal[None], np.zeros((1, 2)), cfg)
             scale = eta / forcing_scale(truth.goal[m][None], np.zeros((1, 2)), cfg)
-            batch = DMPBatch(weights=truth.weights[m][None], y0=np.zeros((1, 2)), goal=goal[None],
+            amp = float(rng.uniform(1.0 - amplitude_spread, 1.0 + amplitude_spread)) if amplitude_spread else 1.0
+            batch = DMPBatch(weights=amp * truth.weights[m][None], y0=np.zeros((1, 2)), goal=goal[None],
                              duration=np.array([dur]), yd0=truth.yd0[m][None] * scale)
             n_steps = int(round(dur / dt)) + 1
             _, y, _ = dmp_rollout(batch, dt, cfg, n_steps=n_steps)
@@ -130,6 +139,8 @@ def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = 
             inner = np.arange(pos + 5, pos + n_steps - 1 - 5)
             if n_sp and inner.size:
                 spurious.extend(rng.choice(inner, size=min(n_sp, inner.size), replace=False).tolist())
+            if peak_cuts and names[m].startswith("lane_change"):
+                spurious.append(pos + int(np.argmax(np.abs(seg[:, 0]))))
             pos += n_steps - 1
             cuts.append(pos)
             labs.append(m)

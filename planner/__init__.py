@@ -8,7 +8,8 @@ of the driver that executes its plans; closed-loop evaluation lives in :mod:`sim
 from planner._baselines import IdlePlanner, IDMPlanner, Planner
 from planner._collision import box_corners, boxes_overlap
 from planner._config import PlannerConfig
-from planner._prediction import Prediction, predict_constant_speed
+from planner._prediction import Prediction, predict_constant_speed, predict_idm
+from planner._safety import rss_safe_distance
 from planner._search import PlanInfo, PrimitivePlanner, lane_following_plan
 from planner._world import OtherVehicle, WorldState
 
@@ -26,4 +27,6 @@ __all__ = [
     "boxes_overlap",
     "lane_following_plan",
     "predict_constant_speed",
+    "predict_idm",
+    "rss_safe_distance",
 ]

@@ -6,12 +6,18 @@ terms whose units are given beside each weight; the terms are defined in :mod:`p
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import Any
 
 from mplib.errors import ParameterError
 
-__all__ = ["PlannerConfig"]
+__all__ = ["PlannerConfig", "PREDICTIONS"]
+
+#: values of ``PlannerConfig.prediction``.
+PREDICTIONS: tuple[str, ...] = ("idm", "constant_speed")
 
 
 def _check_range(name: str, value: object, low: float, high: float, *, integer: bool = False,
@@ -65,7 +71,8 @@ class PlannerConfig:
     max_lat_acc: float = 5.0  # [m/s^2] |v dθ/dt| limit (hard)
     comfort_lat_acc: float = 2.5  # [m/s^2] lateral acceleration used for the curve speed profile
     comfort_decel: float = 2.0  # [m/s^2] deceleration used to anticipate slow-downs along the road
-    emergency_decel: float = 6.0  # [m/s^2] braking of the emergency plan
+    emergency_decel: float = 6.0  # [m/s^2] strongest braking of the vehicle model (fallback plans)
+    max_accel: float = 6.0  # [m/s^2] strongest acceleration of the vehicle model (hard, every plan sample)
     target_speed: float = 30.0  # [m/s] desired speed (capped by lane speed limits if below)
     respect_speed_limit: bool = True  # cap target speed at the lane speed limit
     cap_speed_goals: bool = False  # cap every speed goal at the reference speed (no overshoot of the limit)
@@ -80,6 +87,17 @@ class PlannerConfig:
     junction_gap_s: float = 0.3  # [s] time gap accepted before entering a junction (planner._junction)
     junction_accel: float = 2.5  # [m/s^2] acceleration assumed when checking a junction gap
     junction_stop_decel: float = 3.5  # [m/s^2] braking towards a closed junction gate's stop line
+    curvy_radius: float = 60.0  # [m] curves tighter than this ahead make lane following a candidate plan
+    # --- RSS (Shalev-Shwartz, Shammah, Shashua 2017; see planner._safety) ----------------------
+    rss: bool = True  # reject plans that violate the RSS safe longitudinal distance (hard)
+    rss_response_s: float = 0.4  # [s] ego response time: it follows its plan this long before braking
+    rss_ego_brake: float = 5.0  # [m/s^2] braking the ego is guaranteed to apply after its response time
+    rss_other_brake: float = 6.0  # [m/s^2] worst-case braking of a leader (highway-env IDMVehicle.ACC_MAX)
+    rss_follower_response_s: float = 0.5  # [s] response time of a new follower (IDM reacts once we are in lane)
+    rss_follower_brake: float = 4.0  # [m/s^2] braking a new follower is assumed to apply after responding
+    rss_min_gap: float = 1.0  # [m] gap left when both have stopped
+    rss_follower_exit_s: float = 1.5  # [s] a follower too close at the decision must be safe again within this
+    prediction: str = "idm"  # "idm" (interaction-aware, planner._prediction) or "constant_speed"
     # --- cost weights -------------------------------------------------------------------------
     w_progress: float = 1.0  # per [m] of progress deficit vs. the reference speed
     w_speed: float = 0.3  # per [(m/s)^2 s] squared deviation from the reference speed
@@ -118,6 +136,32 @@ class PlannerConfig:
                        w_progress=3.0, w_speed=0.6, cap_speed_goals=True)
         return cls()
 
+    def with_overrides(self, overrides: Mapping[str, Any]) -> PlannerConfig:
+        """Return a copy with some fields replaced (``mplib evaluate --planner-config``).
+
+        Parameters
+        ----------
+        overrides : mapping of str to value
+            Field names and their new values; every value is validated.
+
+        Returns
+        -------
+        PlannerConfig
+
+        Raises
+        ------
+        ParameterError
+            For a name that is not a field, or a value out of its range.
+        """
+        if not isinstance(overrides, Mapping):
+            raise ParameterError(f"PlannerConfig overrides must be a JSON object. Got {type(overrides).__name__}.")
+        names = {f.name for f in fields(self)}
+        unknown = sorted(str(k) for k in overrides if k not in names)
+        if unknown:
+            raise ParameterError(f"Unknown PlannerConfig field(s) {', '.join(unknown)}; expected some of "
+                                 f"{', '.join(sorted(names))}.")
+        return dataclasses.replace(self, **dict(overrides))
+
     def __post_init__(self) -> None:
         ints = {"max_depth": (1, 10), "beam_width": (1, 1000), "max_expansions": (1, 10000),
                 "max_primitives": (1, 1000), "max_primitives_deep": (1, 1000), "n_goal_speed_deep": (1, 50),
@@ -127,14 +171,17 @@ class PlannerConfig:
             _check_range(name, getattr(self, name), ilow, ihigh, integer=True)
         positive: dict[str, float] = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
                     "max_lat_acc": 50.0, "comfort_lat_acc": 50.0, "comfort_decel": 20.0,
-                    "emergency_decel": 20.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
+                    "emergency_decel": 20.0, "max_accel": 20.0, "rss_ego_brake": 20.0,
+                    "rss_other_brake": 50.0, "rss_follower_brake": 50.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
                     "perception_range": 10000.0, "junction_accel": 20.0,
-                    "junction_stop_decel": 20.0, "min_edge_s": 60.0, "max_edge_s": 60.0}
+                    "junction_stop_decel": 20.0, "min_edge_s": 60.0, "max_edge_s": 60.0,
+                    "rss_follower_exit_s": 10.0, "curvy_radius": 1e6}
         for name, high in positive.items():
             _check_range(name, getattr(self, name), 0.0, high, low_open=True)
         nonneg: dict[str, float] = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0,
                                     "offroad_margin": 20.0, "headway_s": 60.0,
-                                    "junction_gap_s": 60.0}
+                                    "junction_gap_s": 60.0, "rss_response_s": 5.0,
+                                    "rss_follower_response_s": 5.0, "rss_min_gap": 20.0}
         for name, high in nonneg.items():
             _check_range(name, getattr(self, name), 0.0, high)
         for f in fields(self):
@@ -144,6 +191,14 @@ class PlannerConfig:
                 raise ParameterError(
                     f"The '{f.name}' parameter of PlannerConfig must be a bool. Got {getattr(self, f.name)!r}"
                     " instead.")
+        if self.prediction not in PREDICTIONS:
+            raise ParameterError(
+                f"The 'prediction' parameter of PlannerConfig must be one of {PREDICTIONS}. "
+                f"Got {self.prediction!r} instead.")
+        if self.rss_ego_brake > self.emergency_decel:
+            raise ParameterError(
+                "The 'rss_ego_brake' parameter of PlannerConfig must not exceed emergency_decel "
+                f"({self.emergency_decel}), the strongest braking of the fallback. Got {self.rss_ego_brake!r} instead.")
         if self.min_edge_s > self.max_edge_s:
             raise ParameterError(
                 "The 'min_edge_s' parameter of PlannerConfig must not exceed max_edge_s "

@@ -1,4 +1,9 @@
-"""Prediction of the other road users: lane following at constant speed.
+"""Prediction of the other road users: lane following with highway-env's IDM, or at constant speed.
+
+:func:`predict_idm` (the planner's default, ``PlannerConfig.prediction = "idm"``) integrates each IDM
+vehicle's car-following model behind its leader, with junction yielding by the road's priority rules; its
+docstring lists what it still misses. :func:`predict_constant_speed` (``prediction = "constant_speed"``) is
+the interaction-free model described below; both share :func:`predict_vehicle` for the lane geometry.
 
 Each vehicle keeps its current speed and follows the centre line of its *target* lane
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
@@ -25,16 +30,18 @@ deep-copying vehicles (which copies their road).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
+from planner._collision import boxes_overlap
 from planner._road import _next_lane, lane_heading, lane_local, lane_position
 from planner._world import OtherVehicle, WorldState
 
-__all__ = ["Prediction", "predict_constant_speed", "predict_vehicle"]
+__all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle"]
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +64,10 @@ class Prediction:
         Box sizes [m].
     lane_index : list of lane index or None, length N
         Lane each vehicle is predicted on at time 0.
+    speed_t : ndarray of shape (N, K) or None
+        Predicted speeds over time [m/s] (None: ``speed`` at every time).
+    crashed : ndarray of bool, shape (N,) or None
+        Crashed road users.
     """
 
     times: FloatArray
@@ -66,6 +77,8 @@ class Prediction:
     length: FloatArray
     width: FloatArray
     lane_index: list[tuple[str, str, int] | None]
+    speed_t: FloatArray | None = None
+    crashed: NDArray[np.bool_] | None = None
 
     @property
     def n(self) -> int:
@@ -77,11 +90,13 @@ class Prediction:
         idx = np.flatnonzero(mask)
         return Prediction(times=self.times, xy=self.xy[idx], heading=self.heading[idx], speed=self.speed[idx],
                           length=self.length[idx], width=self.width[idx],
-                          lane_index=[self.lane_index[i] for i in idx])
+                          lane_index=[self.lane_index[i] for i in idx],
+                          speed_t=None if self.speed_t is None else self.speed_t[idx],
+                          crashed=None if self.crashed is None else self.crashed[idx])
 
 
 def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
-                    tau_lateral: float = 1.0) -> tuple[FloatArray, FloatArray]:
+                    tau_lateral: float = 1.0, dist: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """Lane-following constant-speed prediction of one road user.
 
     Parameters
@@ -94,6 +109,8 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         Times from now [s], non-decreasing, starting at 0.
     tau_lateral : float
         Time constant of the decay of the lateral offset to the lane centre [s].
+    dist : ndarray of shape (K,), optional
+        Distance travelled along the lanes at each time [m] (default ``v · times``: constant speed).
 
     Returns
     -------
@@ -105,13 +122,15 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     x, y, theta, v = (float(c) for c in other.state)
     k = times.shape[0]
     index = other.target_lane_index or other.lane_index
-    if other.static or index is None or v <= 0.0:
+    if dist is None:
+        dist = v * times
+    if other.static or index is None or float(dist[-1]) <= 1e-6:
         return np.tile([x, y], (k, 1)), np.full(k, theta)
     index = (index[0], index[1], int(index[2]))
     lane = network.get_lane(index)
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))
     s0, r0 = float(s0_arr), float(r0_arr)
-    s = s0 + v * times
+    s = s0 + dist
     decay = np.exp(-times / tau_lateral)
     r = r0 * decay
     dr_ds = -r0 * decay / (tau_lateral * max(v, 1e-3))
@@ -188,4 +207,210 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
         length=np.array([o.length for o in kept], dtype=np.float64),
         width=np.array([o.width for o in kept], dtype=np.float64),
         lane_index=[o.lane_index for o in kept],
+        crashed=np.array([o.crashed for o in kept], dtype=bool),
+    )
+
+
+#: IDM parameters of highway-env 1.12's IDMVehicle (ACC_MAX, COMFORT_ACC_MAX, COMFORT_ACC_MIN, DISTANCE_WANTED,
+#: TIME_WANTED, DELTA) in [m/s²], [m/s²], [m/s²], [m], [s], [-]; used for IDM vehicles of unknown parameters.
+IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0, 10.0, 1.5, 4.0)
+
+
+IDM_STEP = 0.25  # [s] integration step of the IDM prediction
+
+
+def _leaders(state: WorldState, kept: list[OtherVehicle], use_target: bool
+             ) -> tuple[NDArray[np.intp], FloatArray]:
+    """Leader of each kept road user in its lane (or target lane), as highway-env's ``neighbour_vehicles``.
+
+    A road user is on a lane when its centre is within the lane's width / 2 + 1 m and its longitudinal
+    coordinate within the lane's extent (``AbstractLane.on_lane`` with margin 1, same lane segment only, as
+    highway-env's default ``neighbour_vehicles_connected_lanes=False``). Candidates are the kept road users and
+    the ego (index ``n``, predicted at constant speed).
+
+    Returns
+    -------
+    leader : ndarray of int, shape (N,)
+        Index of the leader (``n`` for the ego, -1 for none).
+    offset : ndarray of shape (N,)
+        Longitudinal distance leader − follower at time 0 along the follower's lane [m] (centre to centre).
+    """
+    network = state.road.network
+    n = len(kept)
+    pts = np.array([o.state[:2] for o in kept] + [state.ego[:2]], dtype=np.float64).reshape(n + 1, 2)
+    leader = np.full(n, -1, dtype=np.intp)
+    offset = np.full(n, np.inf)
+    by_lane: dict[tuple[str, str, int], list[int]] = {}
+    for i, o in enumerate(kept):
+        li = o.target_lane_index if use_target else o.lane_index
+        if o.static or o.idm is None or li is None or (use_target and li == o.lane_index):
+            continue
+        by_lane.setdefault((li[0], li[1], int(li[2])), []).append(i)
+    for li, members in by_lane.items():
+        lane = network.get_lane(li)
+        s, r = lane_local(lane, pts)
+        width = float(lane.width_at(0.0))
+        on = (np.abs(r) <= width / 2 + 1.0) & (s >= -lane.VEHICLE_LENGTH) & (s < lane.length + lane.VEHICLE_LENGTH)
+        for i in members:
+            ahead = on & (s >= s[i])
+            ahead[i] = False
+            if np.any(ahead):
+                cand = np.flatnonzero(ahead)
+                j = int(cand[np.argmin(s[cand])])
+                leader[i] = j
+                offset[i] = float(s[j] - s[i])
+    return leader, offset
+
+
+def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, heading_cs: FloatArray,
+              times: FloatArray) -> NDArray[np.bool_]:
+    """Road users that highway-env's ``RegulatedRoad.enforce_road_rules`` will make yield to each other.
+
+    Two road users conflict when their constant-speed lane-following predictions at 0.25 .. 2.75 s come within
+    one vehicle length and their boxes, stretched to 1.5 lengths and 0.9 widths, overlap
+    (``is_conflict_possible``); the one on the lane of lower ``priority`` yields, or the one behind at equal
+    priority (``respect_priorities``). A yielding IDM vehicle gets target speed 0.
+    """
+    n = len(kept)
+    out = np.zeros(n, dtype=bool)
+    if n < 2:
+        return out
+    network = state.road.network
+    q = np.flatnonzero((times >= 0.25 - 1e-9) & (times <= 2.75 + 1e-9))
+    if q.size == 0:
+        return out
+    moving = np.array([(not o.static) and o.idm is not None and o.lane_index is not None for o in kept])
+    prio = np.array([int(getattr(network.get_lane(o.lane_index), "priority", 0)) if o.lane_index is not None else 0
+                     for o in kept])
+    p = xy_cs[:, q]  # (N, Q, 2)
+    d = np.sqrt(np.sum((p[:, None] - p[None, :]) ** 2, axis=-1))  # (N, N, Q)
+    length = np.array([o.length for o in kept])
+    width = np.array([o.width for o in kept])
+    near = d <= length[:, None, None]
+    near &= moving[:, None, None] & moving[None, :, None]
+    near[np.arange(n), np.arange(n)] = False
+    ii, jj, kk = np.nonzero(near)
+    sel = ii < jj
+    ii, jj, kk = ii[sel], jj[sel], kk[sel]
+    if ii.size == 0:
+        return out
+    half_i = np.column_stack([0.75 * length[ii], 0.45 * width[ii]])
+    half_j = np.column_stack([0.75 * length[jj], 0.45 * width[jj]])
+    hit = boxes_overlap(p[ii, kk], heading_cs[ii, q[kk]], half_i, p[jj, kk], heading_cs[jj, q[kk]], half_j)
+    for i, j in set(zip(ii[hit].tolist(), jj[hit].tolist(), strict=True)):
+        if prio[i] != prio[j]:
+            out[i if prio[i] < prio[j] else j] = True
+            continue
+        hi, hj = float(kept[i].state[2]), float(kept[j].state[2])
+        dij = kept[j].state[:2] - kept[i].state[:2]
+        front_ij = float(dij @ np.array([np.cos(hi), np.sin(hi)]))  # v_i.front_distance_to(v_j)
+        front_ji = float(-dij @ np.array([np.cos(hj), np.sin(hj)]))
+        out[i if front_ij > front_ji else j] = True
+    return out
+
+
+def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None = None,
+                tau_lateral: float = 1.0) -> Prediction:
+    """Interaction-aware prediction: every IDM road user follows its lane with highway-env's IDM.
+
+    Each IDM vehicle (``OtherVehicle.idm`` set) integrates highway-env's ``IDMVehicle.acceleration`` along
+    its lane (as :func:`predict_vehicle` follows it), with its own parameters and target speed (capped by the
+    lane's speed limit), behind the leader found at time 0 by :func:`_leaders` in its lane and, while it
+    changes lanes, in its target lane (the smaller acceleration, as ``IDMVehicle.act``); the leader moves by
+    its own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX`` and speeds at 0.
+    A crashed vehicle brakes with ``a = −v`` (highway-env's ``clip_actions``). On a ``RegulatedRoad`` the
+    road users that :func:`_yielders` finds in conflict yield (target speed 0), as the road's priority rules
+    make them; those already yielding have target speed 0 in the snapshot. Other road users keep their speed.
+
+    What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle
+    entering the lane, a leader on the next lane segment); the ego's own future motion (followers see it at
+    constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env
+    re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot.
+    times : ndarray of shape (K,)
+        Times from now [s], starting at 0, uniform step.
+    max_range : float, optional
+        Ignore road users farther than this from the ego [m].
+    tau_lateral : float
+        See :func:`predict_vehicle` [s].
+
+    Returns
+    -------
+    Prediction
+        One row per kept road user, in ``state.others`` order, with ``speed_t``.
+    """
+    from highway_env.road.regulation import RegulatedRoad
+
+    times = np.asarray(times, dtype=np.float64)
+    network = state.road.network
+    kept = [o for o in state.others
+            if max_range is None or float(np.hypot(*(o.state[:2] - state.ego[:2]))) <= max_range]
+    n, k = len(kept), times.shape[0]
+    v0 = np.array([max(float(o.state[3]), 0.0) if not o.static else 0.0 for o in kept], dtype=np.float64)
+    params = np.array([o.idm if o.idm is not None else IDM_DEFAULTS for o in kept], dtype=np.float64).reshape(n, 6)
+    is_idm = np.array([o.idm is not None and not o.static and not o.crashed for o in kept], dtype=bool)
+    crashed = np.array([o.crashed and not o.static for o in kept], dtype=bool)
+    target = np.array([o.target_speed if o.target_speed is not None else o.state[3] for o in kept],
+                      dtype=np.float64)
+    for i, o in enumerate(kept):  # highway-env caps the IDM target speed at the lane's limit
+        if o.lane_index is not None and is_idm[i]:
+            limit = network.get_lane(o.lane_index).speed_limit
+            if limit is not None:
+                target[i] = min(max(target[i], 0.0), float(limit))
+    if isinstance(state.road, RegulatedRoad) and n > 1:
+        xy_cs = np.empty((n, k, 2))
+        h_cs = np.empty((n, k))
+        for i, o in enumerate(kept):
+            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral)
+        target = np.where(_yielders(state, kept, xy_cs, h_cs, times) & is_idm, 0.0, target)
+    lead_a, off_a = _leaders(state, kept, use_target=False)
+    lead_b, off_b = _leaders(state, kept, use_target=True)
+    lead = np.column_stack([lead_a, lead_b])  # (N, 2): own lane, target lane
+    has = lead >= 0
+    lead = np.where(has, lead, n)
+    off = np.where(has, np.column_stack([off_a, off_b]), 1.0)
+    acc_max, a_c, b_c, d0, t_w, delta = (c[:, None] for c in params.T)
+    sqrt_ab = np.sqrt(np.maximum(-a_c * b_c, 1e-9))
+    tgt = np.maximum(np.abs(target), 1e-9)[:, None]
+    # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: the loop over steps is the
+    # cost, and IDM's response to a leader is smooth on that scale
+    n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
+    grid = np.arange(n_q + 1) * IDM_STEP
+    dist_g = np.zeros((n + 1, n_q + 1))  # row n: the ego, constant speed
+    speed_g = np.zeros((n + 1, n_q + 1))
+    v_ego = max(float(state.ego[3]), 0.0)
+    speed_g[n] = v_ego
+    dist_g[n] = v_ego * grid
+    speed_g[:n, 0] = v0
+    idm_col, crash_col = is_idm[:, None], crashed[:, None]
+    for q in range(1, n_q + 1):
+        v = speed_g[:n, q - 1:q]  # (N, 1)
+        free = a_c * (1.0 - (v / tgt) ** delta)
+        gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
+        gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
+        d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
+        inter = np.where(has, free - a_c * (d_star / gap) ** 2, np.inf)
+        acc = np.clip(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max, acc_max)
+        acc = np.where(crash_col, -v, np.where(idm_col, acc, 0.0))
+        dist_g[:n, q:q + 1] = dist_g[:n, q - 1:q] + v * IDM_STEP + 0.5 * acc * IDM_STEP**2
+        speed_g[:n, q:q + 1] = np.maximum(v + acc * IDM_STEP, 0.0)
+        # a vehicle that stops within the step does not roll back
+        dist_g[:n, q:q + 1] = np.maximum(dist_g[:n, q:q + 1], dist_g[:n, q - 1:q])
+    j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
+    w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
+    dist = dist_g[:n, j] * (1.0 - w) + dist_g[:n, j + 1] * w
+    speed = speed_g[:n, j] * (1.0 - w) + speed_g[:n, j + 1] * w
+    xy = np.empty((n, k, 2))
+    heading = np.empty((n, k))
+    for i, o in enumerate(kept):
+        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, dist=dist[i])
+    return Prediction(
+        times=times, xy=xy, heading=heading, speed=v0,
+        length=np.array([o.length for o in kept], dtype=np.float64),
+        width=np.array([o.width for o in kept], dtype=np.float64),
+        lane_index=[o.lane_index for o in kept], speed_t=speed, crashed=crashed,
     )

@@ -32,6 +32,8 @@ __all__ = [
     "ReferencePath",
     "reference_path",
     "nearby_lanes",
+    "route_lanes",
+    "route_lane_chain",
 ]
 
 LaneIndex = tuple[str, str, int]
@@ -377,3 +379,88 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
     s_ego, _ = path.project(pos[None, :])
     return ReferencePath(points=points, s=s, heading=heading, v_ref=v_ref, lane_indices=indices,
                          s_ego=float(s_ego[0]))
+
+
+def route_lanes(network: RoadNetwork, lane_indices: Sequence[LaneIndex]) -> list[LaneIndex] | None:
+    """Lanes that *connect* along a route whose next road starts off the ego's lane, or None.
+
+    A reference path follows the ego's lane and continues on the route's next road; where that road starts
+    beside the lane's end rather than at it (exit-v0: the exit ramp starts at the end of the rightmost lane,
+    five lanes away), the path jumps. This returns, for the roads up to the last jump, the lane of each road whose
+    end is nearest to the start of the chosen lane of the road after it (chosen backwards from the jump), so
+    that the route cost pulls the ego towards the lanes it must be in, one lane change at a time; None where the
+    path has no jump (every other scenario: the route's roads join lane to lane).
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network.
+    lane_indices : sequence of lane index
+        The reference path's lanes (``ReferencePath.lane_indices``).
+
+    Returns
+    -------
+    list of lane index or None
+    """
+    lanes: list[LaneIndex] = [(str(li[0]), str(li[1]), int(li[2])) for li in lane_indices]
+    last_jump = -1
+    for i in range(len(lanes) - 1):
+        a, b = network.get_lane(lanes[i]), network.get_lane(lanes[i + 1])
+        gap = float(np.hypot(*(a.position(a.length, 0.0) - b.position(0.0, 0.0))))
+        if gap > 0.5 * float(a.width_at(a.length)):
+            last_jump = i
+    if last_jump < 0:
+        return None
+    chosen: list[LaneIndex] = list(lanes)
+    for i in range(last_jump, -1, -1):
+        _from, _to, _ = chosen[i]
+        nxt = network.get_lane(chosen[i + 1])
+        start = nxt.position(0.0, 0.0)
+        options = network.graph[_from][_to]
+        best = min(range(len(options)), key=lambda j: float(np.hypot(*(options[j].position(options[j].length, 0.0)
+                                                                        - start))))
+        chosen[i] = (_from, _to, int(best))
+    return chosen
+
+
+def route_lane_chain(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
+                     route: Sequence[LaneIndex], max_lanes: int = 16) -> list[LaneIndex]:
+    """Lanes from the ego's lane to the end of its route, as :func:`reference_path` would chain them.
+
+    Unlike the reference path this does not stop at the planning reach: ``exit-v0``'s ramp is 400 m ahead at
+    the start, and the lane changes it needs have to start long before the path reaches it.
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network.
+    lane_index : tuple (str, str, int)
+        The ego's lane.
+    position : ndarray of shape (2,)
+        The ego's position [m].
+    route : sequence of lane index
+        The ego's route.
+    max_lanes : int
+        Bound on the chain's length.
+
+    Returns
+    -------
+    list of lane index
+    """
+    route_left: list[LaneIndex] = [(r[0], r[1], r[2]) for r in route]
+    index = _start_on_route(network, (str(lane_index[0]), str(lane_index[1]), int(lane_index[2])),
+                            np.asarray(position, dtype=np.float64), route_left)
+    k = next((i for i, r in enumerate(route_left) if r[:2] == index[:2]), 0)
+    route_left = route_left[k:]
+    chain = [index]
+    last_road = route_left[-1][:2] if route_left else index[:2]
+    for _ in range(max_lanes):
+        if index[:2] == last_road:  # the route ends here (beyond it highway-env's next_lane wanders on)
+            break
+        lane = network.get_lane(index)
+        nxt = _next_lane(network, index, route_left, lane.position(lane.length, 0.0))
+        if nxt is None or nxt in chain:
+            break
+        chain.append(nxt)
+        index = nxt
+    return chain

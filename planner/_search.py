@@ -46,9 +46,9 @@ from numpy.typing import NDArray
 
 from mplib import to_kinematic, wrap_angle
 from planner._config import PlannerConfig
-from planner._costs import interaction_terms, kinematic_terms
+from planner._costs import follower_deficits, interaction_terms, kinematic_terms
 from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
-from planner._prediction import Prediction, predict_constant_speed
+from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._road import (
     ReferencePath,
     lane_heading,
@@ -56,8 +56,11 @@ from planner._road import (
     lane_position,
     nearby_lanes,
     reference_path,
+    route_lane_chain,
+    route_lanes,
 )
 from planner._rollout import RolloutCache
+from planner._safety import RSSParams
 from planner._world import WorldState
 
 __all__ = ["PrimitivePlanner", "SearchContext", "lane_following_plan", "PlanInfo"]
@@ -93,6 +96,13 @@ class SearchContext:
         The junction gate of this decision.
     go_plan : ndarray of shape (n, 5) or None
         Collision-free go profile through an open junction gate (see ``PrimitivePlanner._junction_go``).
+    route_path : ReferencePath or None
+        The lanes the route needs (:func:`planner._road.route_lanes`); the route cost measures the distance to
+        it. ``path`` where the route's roads join lane to lane.
+    rss_allow : ndarray of shape (N,) or None
+        RSS deficit each follower had at the decision (:func:`planner._costs.follower_deficits`).
+    rss : RSSParams or None
+        The RSS check of this decision (None: off); oncoming traffic is checked off junction roads.
     """
 
     state: WorldState
@@ -104,6 +114,9 @@ class SearchContext:
     stop_s: float = math.inf
     gate: JunctionGate | None = None
     go_plan: FloatArray | None = None
+    route_path: ReferencePath | None = None
+    rss_allow: FloatArray | None = None
+    rss: RSSParams | None = None
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -127,12 +140,22 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     path = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, reach,
                           target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
                           comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+    route_path = path
+    if state.route:
+        chain = route_lane_chain(state.road.network, state.ego_lane_index, state.ego[:2], state.route)
+        lanes_needed = route_lanes(state.road.network, chain)
+        if lanes_needed is not None:  # e.g. exit-v0: the ramp starts at the end of the rightmost lane
+            route_path = reference_path(state.road.network, lanes_needed[0], state.ego[:2], lanes_needed, reach,
+                                        target_speed=config.target_speed,
+                                        respect_speed_limit=config.respect_speed_limit,
+                                        comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
                          margin=config.margin_lat, emergency_decel=config.emergency_decel)
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
-    prediction = predict_constant_speed(state, times, max_range=config.perception_range)
+    predict = predict_idm if config.prediction == "idm" else predict_constant_speed
+    prediction = predict(state, times, max_range=config.perception_range)
     exempt = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
     s_ego, _ = lane_local(ego_lane, state.ego[:2])
@@ -141,8 +164,21 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             s_o, _ = lane_local(ego_lane, prediction.xy[i, 0])
             exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
     boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
+    allow = None
+    rss = None
+    if config.rss:
+        from highway_env.road.regulation import RegulatedRoad
+
+        rss = replace(RSSParams.from_config(config),
+                      oncoming=not isinstance(state.road, RegulatedRoad) and _shared_opposite_lanes(state.road.network))
+    if rss is not None and prediction.n:
+        allow = follower_deficits(state.ego, np.array([state.ego_length, state.ego_width]) / 2.0,
+                                  prediction.xy[:, 0], prediction.heading[:, 0], prediction.speed,
+                                  np.column_stack([prediction.length, prediction.width]) / 2.0, exempt,
+                                  margin_lat=config.margin_lat, rss=rss)
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
-                        exempt_follower=exempt, lane_boxes=boxes, gate=gate)
+                        exempt_follower=exempt, lane_boxes=boxes, gate=gate, route_path=route_path,
+                        rss_allow=allow, rss=rss)
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
                                  accel=config.junction_accel)
@@ -153,10 +189,59 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
             # waiting rather than creeping into the junction
             ctx.gate = gate = replace(gate, is_open=False)
+    elif gate is None and _curvy(path, config.curvy_radius):
+        # tight curves ahead (roundabouts, turns): the library's turn primitives were learned at low speed
+        # and slow the ego down well below the curve speed; following the centre line at the reference speed
+        # is a candidate plan too, checked like any other (see PrimitivePlanner._junction_go)
+        go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
+                                 accel=config.junction_accel)
+        if not _plan_collides(ctx, config, go):
+            ctx.go_plan = go
     if gate is not None and not gate.is_open:
         ctx.path = cap_at_stop_line(path, gate.s_stop, config.junction_stop_decel)
         ctx.stop_s = gate.s_stop + 0.3
     return ctx
+
+
+_SHARED_CACHE: dict[int, tuple[object, bool]] = {}
+
+
+def _shared_opposite_lanes(network: object) -> bool:
+    """Whether two straight lanes of the network lie on top of each other in opposite directions (two-way-v0).
+
+    Only there can an oncoming vehicle be in the ego's lane; elsewhere (a roundabout's far side, exits beside
+    entries) the oncoming RSS check would only see false conflicts. Cached per network object.
+    """
+    hit = _SHARED_CACHE.get(id(network))
+    if hit is not None and hit[0] is network:
+        return hit[1]
+    from highway_env.road.lane import StraightLane
+
+    lanes = [lane for lane in network.lanes_list() if isinstance(lane, StraightLane)]  # type: ignore[attr-defined]
+    found = False
+    for i, a in enumerate(lanes):
+        for b in lanes[i + 1:]:
+            if float(np.dot(a.direction, b.direction)) < -0.99:
+                _, r = lane_local(a, b.position(0.5 * float(b.length), 0.0))
+                s_b, _ = lane_local(a, b.position(0.5 * float(b.length), 0.0))
+                if abs(float(r)) < 0.5 * float(a.width_at(0.0)) and 0.0 <= float(s_b) <= float(a.length):
+                    found = True
+                    break
+        if found:
+            break
+    if len(_SHARED_CACHE) > 64:
+        _SHARED_CACHE.clear()
+    _SHARED_CACHE[id(network)] = (network, found)
+    return found
+
+
+def _curvy(path: ReferencePath, radius: float) -> bool:
+    """Whether the reference path ahead of the ego has a curve tighter than ``radius`` [m]."""
+    ahead = path.s >= path.s_ego
+    if np.count_nonzero(ahead) < 3:
+        return False
+    kappa = np.abs(np.gradient(path.heading[ahead], path.s[ahead]))
+    return bool(np.max(kappa) > 1.0 / radius)
 
 
 def _exempt_pairs(ctx: SearchContext, traj: FloatArray) -> NDArray[np.bool_]:
@@ -196,7 +281,8 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
         np.column_stack([pred.length, pred.width]) / 2.0,
         np.array([ctx.state.ego_length, ctx.state.ego_width]) / 2.0, _exempt_pairs(ctx, plan[None]),
         margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth, dt=cfg.dt,
-        ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s)
+        ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
+        pred_crashed=pred.crashed, rss=ctx.rss, rss_allow=ctx.rss_allow)
     return bool(collides[0])
 
 
@@ -361,6 +447,8 @@ class PrimitivePlanner:
         self._lp_c = lp[0]
         n_cache = int(round(max(float(g[-1]) for g in self._dur_grid) / cfg.dt)) + 1
         self._rollouts = RolloutCache(library, self._dur_grid, cfg.dt, n_cache)
+        self._rss_base = RSSParams.from_config(cfg) if cfg.rss else None
+        self._rss: RSSParams | None = self._rss_base
 
     # -- grids --------------------------------------------------------------------------------
     def _duration_grid(self) -> list[FloatArray]:
@@ -412,15 +500,20 @@ class PrimitivePlanner:
             ``[t, x, y, θ, v]``, ``t`` relative to now from 0 [s]; starts at the ego state.
         """
         cfg = self.config
+        state.validate()
         if state.time < self._last_time:
             self.reset()
         t_max = cfg.horizon_s + max(float(g[-1]) for g in self._dur_grid) + cfg.dt
         ctx = build_context(state, cfg, t_max)
+        self._rss = ctx.rss
         yd0 = self._initial_rates(state)
         info = PlanInfo()
         traj = self._search(ctx, yd0, info)
         traj = self._junction_go(ctx, traj, info)
-        if traj is None:
+        if traj is None:  # no edge passes: the gentlest in-lane braking that passes the checks
+            traj = self._braking_plan(ctx)
+            info.braking = traj is not None
+        if traj is None:  # nothing passes: the strongest braking the vehicle allows, in lane
             info.emergency = True
             traj = lane_following_plan(state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s,
                                        dt=cfg.dt)
@@ -521,10 +614,11 @@ class PrimitivePlanner:
             # (typically closing fast on a slow leader with the neighbour lanes taken): brake in lane now,
             # as gently as passes the check, rather than execute a plan without a continuation
             brake = self._braking_plan(ctx)
+            info.sequence = []
             if brake is not None:
                 info.braking = True
-                info.sequence = []
                 return brake
+            return None  # the caller's fallback: the strongest in-lane braking of the vehicle model
         info.cost = float(best_cost)
         return plan
 
@@ -534,7 +628,7 @@ class PrimitivePlanner:
         None where no braking plan passes.
         """
         cfg = self.config
-        for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():
+        for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():  # [m/s^2]
             plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
             if not _plan_collides(ctx, cfg, plan):
                 return plan
@@ -635,7 +729,8 @@ class PrimitivePlanner:
         in_h = valid & (k_index <= horizon_k)
         # --- hard constraints -----------------------------------------------------------------
         feasible, jerk2, lat2, _ = kinematic_terms(traj, yd, in_h | valid, dt, max_lat_acc=cfg.max_lat_acc,
-                                                   max_curvature=cfg.max_curvature)
+                                                   max_curvature=cfg.max_curvature, max_accel=cfg.max_accel,
+                                                   max_brake=cfg.emergency_decel)
         # on-road check every third sample (0.3 s: lateral motion is slow against a lane's half width) plus
         # each edge's end below
         cols = np.unique(np.concatenate([np.arange(0, n_steps, 3), [n_steps - 1]]))
@@ -655,7 +750,8 @@ class PrimitivePlanner:
             np.column_stack([pred.length, pred.width]) / 2.0, np.array([ctx.state.ego_length,
                                                                       ctx.state.ego_width]) / 2.0,
             exempt, margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth,
-            dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s)
+            dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
+            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow)
         keep &= ~collides
         if not np.any(keep):
             return []
@@ -678,6 +774,8 @@ class PrimitivePlanner:
         frac = np.clip((k_end - pk) / np.maximum(last, 1), 0.0, 1.0)
         progress_deficit = np.sum(w_in * v_ref_t, axis=1) * dt - frac * (s_end_proj - s_par)
         lane_cost = cfg.w_lane_center * r_end**2 + cfg.w_lane_heading * h_end**2
+        if ctx.route_path is not None and ctx.route_path is not ctx.path:
+            lat_end = ctx.route_path.project(end_xy)[1]
         route_cost = cfg.w_route * lat_end**2 if ctx.state.route else np.zeros(b)
         lane_change = (lane_end != np.array(nodes["lane"])[par]) & (lane_end >= 0)
         cost = (cfg.w_progress * progress_deficit + cfg.w_speed * speed_cost

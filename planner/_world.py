@@ -1,16 +1,16 @@
 """What a planner sees at one decision: the ego, the other road users, the road and the route.
 
-:class:`WorldState` is a snapshot taken from a running highway-env environment, either through the
-closed-loop runner (:meth:`WorldState.from_driver`, the normal path) or straight from an environment
-(:meth:`WorldState.from_env`, for tests and baselines). It holds arrays for the numbers and references to
-the highway-env road and vehicle objects for the lane geometry and for lane-following prediction; planners
-must treat those objects as read-only.
+:class:`WorldState` is a snapshot taken from a running highway-env environment (:meth:`WorldState.from_env`,
+or :meth:`WorldState.from_vehicles` from a road and an ego vehicle); the planner knows nothing of the driver that
+executes its plans (``sim.TrajectoryDriver.world_state()`` takes the snapshot on the simulator's side). It
+holds arrays for the numbers and references to the highway-env road and vehicle objects for the lane geometry
+and for lane-following prediction; planners must treat those objects as read-only.
 
 Route. highway-env only gives a route to vehicles that can plan one (``ControlledVehicle``); the
 trajectory-following ego copies the route of the vehicle it replaces. Where the ego has none although
 the scenario has a destination (``roundabout-v0``: exit ``"nxs"``; ``intersection-v0``:
-``config["destination"]``), the route is planned here with ``RoadNetwork.shortest_path``, as
-``ControlledVehicle.plan_route_to`` does.
+``config["destination"]``; ``exit-v0``: the exit ramp ``"exit"``), the route is planned here with
+``RoadNetwork.shortest_path``, as ``ControlledVehicle.plan_route_to`` does.
 """
 
 from __future__ import annotations
@@ -20,11 +20,16 @@ from typing import Any
 
 import numpy as np
 from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 from numpy.typing import NDArray
 
+from mplib.errors import ParameterError
+
 __all__ = ["WorldState", "OtherVehicle"]
+
+MAX_SPEED = 40.0  # [m/s] highway-env's Vehicle.MAX_SPEED: no vehicle of the simulator goes faster
 
 LaneIndex = tuple[str, str, int]
 FloatArray = NDArray[np.float64]
@@ -48,6 +53,14 @@ class OtherVehicle:
         Its planned route (copy).
     static : bool
         A fixed obstacle (speed 0, no lane following).
+    target_speed : float or None
+        Its IDM target speed [m/s] (0 while yielding at a junction); None: not an IDM vehicle.
+    idm : tuple of 6 floats, or None
+        Its IDM parameters ``(ACC_MAX [m/s²], COMFORT_ACC_MAX [m/s²], COMFORT_ACC_MIN [m/s²],
+        DISTANCE_WANTED [m], TIME_WANTED [s], DELTA [-])``, read from highway-env's ``IDMVehicle``; None
+        for other vehicles (predicted at constant speed).
+    crashed : bool
+        It has crashed (highway-env then brakes it with ``a = −v``).
     """
 
     state: FloatArray
@@ -57,6 +70,9 @@ class OtherVehicle:
     target_lane_index: LaneIndex | None
     route: list[LaneIndex] | None
     static: bool = False
+    target_speed: float | None = None
+    idm: tuple[float, float, float, float, float, float] | None = None
+    crashed: bool = False
 
 
 def _destination(env: Any) -> str | None:
@@ -67,6 +83,8 @@ def _destination(env: Any) -> str | None:
         return str(dest) if dest else None
     if "Roundabout" in name:
         return "nxs"
+    if "Exit" in name:
+        return "exit"
     return None
 
 
@@ -162,23 +180,6 @@ class WorldState:
                    dt_sim=float(dt_sim), ego_vehicle=ego)
 
     @classmethod
-    def from_driver(cls, driver: Any) -> WorldState:
-        """Snapshot of a :class:`sim.TrajectoryDriver` after ``reset``.
-
-        Parameters
-        ----------
-        driver : sim.TrajectoryDriver
-            The closed-loop runner.
-
-        Returns
-        -------
-        WorldState
-        """
-        env = driver.unwrapped
-        return cls.from_vehicles(driver.road, driver.ego, time=float(driver.time), dt_sim=float(driver.dt_sim),
-                                 destination=_destination(env))
-
-    @classmethod
     def from_env(cls, env: Any) -> WorldState:
         """Snapshot of a highway-env environment (its first controlled vehicle is the ego).
 
@@ -195,6 +196,45 @@ class WorldState:
         return cls.from_vehicles(u.road, u.vehicle, time=float(u.time),
                                  dt_sim=1.0 / float(u.config["simulation_frequency"]), destination=_destination(u))
 
+    def validate(self) -> None:
+        """Check that the snapshot's numbers can be planned from.
+
+        Raises
+        ------
+        ParameterError
+            If the ego state, size or time is not finite, the ego speed is outside
+            ``[-MAX_SPEED, MAX_SPEED]`` (highway-env's ``Vehicle.MAX_SPEED``, 40 m/s), or a road user's state is
+            not finite; the message names the field.
+        """
+        ego = np.asarray(self.ego, dtype=np.float64)
+        if ego.shape != (4,):
+            raise ParameterError(f"WorldState.ego must have shape (4,) [x, y, theta, v]. Got shape {ego.shape}.")
+        for name, value in zip(("x", "y", "theta", "v"), ego.tolist(), strict=True):
+            if not np.isfinite(value):
+                raise ParameterError(f"WorldState.ego {name} must be finite. Got {value!r} instead.")
+        if abs(float(ego[3])) > MAX_SPEED:
+            raise ParameterError(f"WorldState.ego v must be in [-{MAX_SPEED:g}, {MAX_SPEED:g}] m/s. "
+                                 f"Got {float(ego[3])!r} instead.")
+        for name in ("time", "ego_length", "ego_width", "dt_sim"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or (name != "time" and value <= 0):
+                what = "finite" if name == "time" else "positive and finite"
+                raise ParameterError(f"WorldState.{name} must be {what}. Got {value!r} instead.")
+        if not self.others:
+            return
+        try:  # one vectorised test (a loop over ~50 road users cost several ms per decision)
+            table = np.array([(*o.state, o.length, o.width) for o in self.others], dtype=np.float64)
+            ok = table.ndim == 2 and table.shape[1] == 6 and bool(np.all(np.isfinite(table)))
+        except (TypeError, ValueError):
+            ok = False
+        if ok:
+            return
+        for i, o in enumerate(self.others):
+            st = np.asarray(o.state, dtype=np.float64)
+            if st.shape != (4,) or not np.all(np.isfinite(st)) or not (np.isfinite(o.length) and np.isfinite(o.width)):
+                raise ParameterError(f"WorldState.others[{i}] must have a finite state [x, y, theta, v] and size. "
+                                     f"Got {st.tolist()!r} instead.")
+
     @property
     def n_others(self) -> int:
         """Number of other road users."""
@@ -206,6 +246,12 @@ def _other(v: RoadObject, *, static: bool) -> OtherVehicle:
     target = getattr(v, "target_lane_index", None) or lane_index
     route = getattr(v, "route", None)
     speed = 0.0 if static else float(v.speed)
+    idm = None
+    target_speed = None
+    if not static and isinstance(v, IDMVehicle):
+        idm = (float(v.ACC_MAX), float(v.COMFORT_ACC_MAX), float(v.COMFORT_ACC_MIN), float(v.DISTANCE_WANTED),
+               float(v.TIME_WANTED), float(v.DELTA))
+        target_speed = float(v.target_speed)
     return OtherVehicle(
         state=np.array([v.position[0], v.position[1], v.heading, speed], dtype=np.float64),
         length=float(v.LENGTH), width=float(v.WIDTH),
@@ -213,4 +259,7 @@ def _other(v: RoadObject, *, static: bool) -> OtherVehicle:
         target_lane_index=tuple(target) if target is not None else None,
         route=[tuple(r) for r in route] if route else None,
         static=static,
+        target_speed=target_speed,
+        idm=idm,
+        crashed=bool(getattr(v, "crashed", False)),
     )

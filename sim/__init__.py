@@ -15,7 +15,7 @@ from sim._scenarios import ENVS, POLICIES, SCENARIOS, Scenario
 
 if TYPE_CHECKING:
     from sim._driver import SUPPORTED_ENVS, FollowResult, TrajectoryDriver, lane_following_trajectory
-    from sim._envs import PrimitiveEnv
+    from sim._envs import PrimitiveEnv, ResetNeeded
     from sim._evaluate import (
         TIMING_KEYS,
         EpisodeResult,
@@ -25,8 +25,12 @@ if TYPE_CHECKING:
         human_samples,
         summarize,
     )
+    from sim._reward import RewardConfig
+    from sim._sb3 import SemiMDPCallback, SemiMDPReplayBuffer, SemiMDPRolloutBuffer, semi_mdp_kwargs
+    from sim._sweep import SweepResult, SweepSpec, load_spec, local_cluster, parse_spec, read_table, run_sweep
     from sim._vehicle import TrackingController, TrajectoryVehicle
-    from sim._wrappers import DiscretePrimitiveActions, FlatBoxActions
+    from sim._video import annotate_frame, save_video
+    from sim._wrappers import DiscretePrimitiveActions, FlatBoxActions, TimeFeatureObservation
 
 _LAZY: dict[str, str] = {
     "SUPPORTED_ENVS": "sim._driver",
@@ -34,13 +38,21 @@ _LAZY: dict[str, str] = {
     "TrajectoryDriver": "sim._driver",
     "lane_following_trajectory": "sim._driver",
     "PrimitiveEnv": "sim._envs",
+    "ResetNeeded": "sim._envs",
+    "RewardConfig": "sim._reward",
+    **dict.fromkeys(("SemiMDPCallback", "SemiMDPReplayBuffer", "SemiMDPRolloutBuffer", "semi_mdp_kwargs"),
+                    "sim._sb3"),  # needs the rl extra (stable-baselines3)
     **dict.fromkeys(("TIMING_KEYS", "EpisodeResult", "EpisodeRunner", "evaluate", "summarize"), "sim._evaluate"),
     "human_likeness": "sim._evaluate",
     "human_samples": "sim._evaluate",
+    **dict.fromkeys(("SweepResult", "SweepSpec", "load_spec", "local_cluster", "parse_spec", "read_table",
+                     "run_sweep"), "sim._sweep"),
+    **dict.fromkeys(("annotate_frame", "save_video"), "sim._video"),
     "TrackingController": "sim._vehicle",
     "TrajectoryVehicle": "sim._vehicle",
     "DiscretePrimitiveActions": "sim._wrappers",
     "FlatBoxActions": "sim._wrappers",
+    "TimeFeatureObservation": "sim._wrappers",
 }
 
 __all__ = [
@@ -53,18 +65,34 @@ __all__ = [
     "FollowResult",
     "POLICIES",
     "PrimitiveEnv",
+    "ResetNeeded",
+    "RewardConfig",
     "SCENARIOS",
     "SUPPORTED_ENVS",
     "Scenario",
+    "SemiMDPCallback",
+    "SemiMDPReplayBuffer",
+    "SemiMDPRolloutBuffer",
+    "SweepResult",
+    "SweepSpec",
     "TIMING_KEYS",
+    "TimeFeatureObservation",
     "TrackingController",
     "TrajectoryDriver",
     "TrajectoryVehicle",
+    "annotate_frame",
     "evaluate",
     "human_likeness",
     "human_samples",
     "lane_following_trajectory",
+    "load_spec",
+    "local_cluster",
+    "parse_spec",
+    "read_table",
     "register_envs",
+    "run_sweep",
+    "save_video",
+    "semi_mdp_kwargs",
     "summarize",
 ]
 

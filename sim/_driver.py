@@ -33,6 +33,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from numpy.typing import ArrayLike, NDArray
 
 from mplib.errors import ParameterError
+from planner import WorldState
 from sim._scenarios import ENVS
 from sim._vehicle import (
     BEYOND_END,
@@ -88,6 +89,32 @@ class FollowResult:
     truncated: bool = False
     n_frames: int = 0
     rewards: list[float] = field(default_factory=list)
+
+
+#: IDM parameters that highway-env's intersection-v0 overwrites on the traffic *class* when it builds its
+#: vehicles (``vehicle_type.DISTANCE_WANTED = 7`` etc. in ``IntersectionEnv._make_vehicles``). Without a restore,
+#: every later episode of any scenario in the same process drives with the intersection's IDM: same seed,
+#: different traffic. :func:`restore_traffic_defaults` puts the values seen before the first reset back.
+_CLASS_PARAMETERS: tuple[str, ...] = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "TIME_WANTED",
+                                      "ACC_MAX", "DELTA")
+_CLASS_DEFAULTS: dict[type, dict[str, Any]] = {}
+
+
+def restore_traffic_defaults(env: Any) -> None:
+    """Undo highway-env's class-level changes to the traffic's IDM parameters before a reset.
+
+    The first call for a traffic class records its parameters; every call restores them, so an episode's traffic
+    depends on its seed and config only, never on which scenarios ran before it in the process.
+    """
+    from highway_env import utils
+
+    path = env.config.get("other_vehicles_type")
+    if not path:
+        return
+    cls = utils.class_from_path(path)
+    saved = _CLASS_DEFAULTS.setdefault(cls, {k: getattr(cls, k) for k in _CLASS_PARAMETERS if hasattr(cls, k)})
+    for k, v in saved.items():
+        setattr(cls, k, v)
 
 
 def install_ego(env: Any, old: Any, new: Any) -> None:
@@ -173,6 +200,9 @@ class TrajectoryDriver:
 
             ensure_headless()
         self.env = make_highway_env(env_id, config=config, render_mode=render_mode)
+        space = self.env.action_space
+        self._null_action: Any = np.zeros(space.shape, dtype=space.dtype) \
+            if isinstance(space, gym.spaces.Box) else None
         self._frame = 0
         self._reset_done = False
         self.ego: TrajectoryVehicle  # set in reset()
@@ -244,6 +274,7 @@ class TrajectoryDriver:
         options : dict, optional
             Passed to highway-env's ``reset`` (``{"config": {...}}`` reconfigures the env).
         """
+        restore_traffic_defaults(self.unwrapped)
         self.env.reset(seed=seed, options=options)
         env = self.unwrapped
         old = env.vehicle
@@ -268,15 +299,24 @@ class TrajectoryDriver:
         self._require_reset()
         return self.ego.state()
 
+    def world_state(self) -> WorldState:
+        """Snapshot of the scene for a planner: :meth:`planner.WorldState.from_env` of the driven env."""
+        self._require_reset()
+        return WorldState.from_env(self.env)
+
     def observe(self) -> Any:
         """Return the environment's observation of the current state (its configured observation type)."""
         self._require_reset()
         return self.unwrapped.observation_type.observe()
 
     def reward(self) -> float:
-        """highway-env's per-decision reward of the current state (0 if the env defines none)."""
+        """highway-env's per-decision reward of the current state (0 if the env defines none).
+
+        The reward gets a null action: ``None`` for discrete action spaces, zeros for continuous ones
+        (``racetrack-v0`` computes ``np.linalg.norm(action)``).
+        """
         try:
-            return float(self.unwrapped._reward(None))
+            return float(self.unwrapped._reward(self._null_action))
         except NotImplementedError:
             return 0.0
 
@@ -485,7 +525,14 @@ def make_highway_env(env_id: str, *, config: dict[str, Any] | None = None,
     with warnings.catch_warnings():
         # merge-v0, roundabout-v0 and intersection-v0 have newer versions; we use these on purpose.
         warnings.filterwarnings("ignore", message=".*is out of date.*")
-        env = gym.make(env_id, **kwargs)
+        try:
+            env = gym.make(env_id, **kwargs)
+        except TypeError as exc:  # lane-keeping-v0: LaneKeepingEnv.__init__ takes no render_mode
+            if "render_mode" not in str(exc):
+                raise
+            kwargs.pop("render_mode")
+            env = gym.make(env_id, **kwargs)
+            env.unwrapped.render_mode = render_mode
     if not isinstance(env.unwrapped, AbstractEnv):
         env.close()
         raise ParameterError(f"{env_id!r} is not a highway-env environment; expected one of "

@@ -222,6 +222,9 @@ def _config(env: Any) -> dict[str, Any]:
 def _record_one(env: Any, env_id: str, seed: int, k: int, duration_s: float | None, frames_per_sample: int,
                 ego: str, noise: SensorNoise | None, noise_rng: np.random.Generator, idm_class: Any,
                 make_track: Any) -> tuple[list[Any], dict[str, Any]]:
+    from sim._driver import restore_traffic_defaults
+
+    restore_traffic_defaults(env.unwrapped)
     env.reset(seed=seed + k)
     base = env.unwrapped
     if ego == "idm":

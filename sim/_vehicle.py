@@ -45,7 +45,8 @@ from numpy.typing import ArrayLike, NDArray
 from mplib import wrap_angle
 from mplib.errors import ParameterError
 
-__all__ = ["TrackingController", "TrajectoryVehicle", "validate_trajectory", "interpolate_trajectory"]
+__all__ = ["TrackingController", "TrajectoryVehicle", "VehicleState", "validate_trajectory",
+           "interpolate_trajectory"]
 
 Mode = Literal["kinematic", "dynamic"]
 BeyondEnd = Literal["extrapolate", "hold"]
@@ -199,6 +200,18 @@ def interpolate_trajectory(
     )
 
 
+class VehicleState(np.ndarray):
+    """A state array of shape (6, 1) that is also callable: ``state()`` returns ``[x, y, theta, v]``, shape (4,).
+
+    highway-env's ``BicycleVehicle`` exposes ``state`` as an array (``lane-keeping-v0`` indexes it), while
+    this package calls ``vehicle.state()``; the substitute ego supports both.
+    """
+
+    def __call__(self) -> NDArray[np.float64]:
+        """Return ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]), shape (4,)."""
+        return np.asarray(self, dtype=np.float64)[:4, 0].copy()
+
+
 class TrajectoryVehicle(Vehicle):
     """A highway-env vehicle that follows a kinematic trajectory.
 
@@ -263,6 +276,8 @@ class TrajectoryVehicle(Vehicle):
         self.clock = float(clock)
         self.color = VehicleGraphics.EGO_COLOR
         self.errors: list[float] = []
+        self._yaw_rate = 0.0  # [rad/s] over the last frame
+        self._acc = 0.0  # [m/s^2] over the last frame
         # Route (list of lane indices) like highway-env's controlled vehicles; informational only.
         self.route: list[tuple[str, str, int | None]] | None = None
         self._trajectory: NDArray[np.float64] = self._hold_plan()
@@ -352,6 +367,8 @@ class TrajectoryVehicle(Vehicle):
             Frame duration [s].
         """
         t_next = self.clock + dt
+        heading_before = float(self.heading)  # type: ignore[has-type]
+        speed_before = float(self.speed)  # type: ignore[has-type]
         if self.crashed:
             self.action = {"steering": 0.0, "acceleration": 0.0}
             super().step(dt)
@@ -370,6 +387,8 @@ class TrajectoryVehicle(Vehicle):
             self.action = self._control(dt)
             super().step(dt)
         self.clock = t_next
+        self._yaw_rate = (float(self.heading) - heading_before) / dt
+        self._acc = (float(self.speed) - speed_before) / dt
         if not self.crashed:
             self.errors.append(self.tracking_error)
 
@@ -401,6 +420,32 @@ class TrajectoryVehicle(Vehicle):
         acc = max(-c.max_brake, min(c.max_accel, acc))
         return {"steering": steering, "acceleration": acc}
 
-    def state(self) -> NDArray[np.float64]:
-        """Return the current state ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]), shape (4,)."""
-        return np.array([self.position[0], self.position[1], self.heading, self.speed], dtype=np.float64)
+    @property
+    def state(self) -> VehicleState:
+        """The current state, both callable and an array (see :class:`VehicleState`).
+
+        ``vehicle.state()`` is ``[x, y, theta, v]`` ([m], [m], [rad], [m/s]), shape (4,); ``vehicle.state`` itself
+        is highway-env's ``BicycleVehicle.state`` array of shape (6, 1), ``[x, y, theta, v, v_lat, yaw rate]``
+        (lateral speed 0: the plan is followed without slip), which ``lane-keeping-v0`` reads.
+        """
+        arr = np.array([[self.position[0]], [self.position[1]], [self.heading], [self.speed], [0.0],
+                        [self._yaw_rate]], dtype=np.float64)
+        return arr.view(VehicleState)
+
+    @property
+    def derivative(self) -> NDArray[np.float64]:
+        """Time derivative of :attr:`state`, shape (6, 1): ``[ẋ, ẏ, θ̇, v̇, 0, 0]`` over the last frame.
+
+        ``lane-keeping-v0``'s observation reads it, as it reads ``BicycleVehicle.derivative``.
+        """
+        h, v = float(self.heading), float(self.speed)
+        return np.array([[v * math.cos(h)], [v * math.sin(h)], [self._yaw_rate], [self._acc], [0.0], [0.0]])
+
+    @property
+    def target_lane_index(self) -> Any:
+        """The lane the vehicle is in (highway-env's controlled vehicles' attribute, read by ``two-way-v0``)."""
+        return self.lane_index
+
+    @target_lane_index.setter
+    def target_lane_index(self, value: Any) -> None:
+        """Ignore: the plan, not a target lane, decides where the vehicle goes."""

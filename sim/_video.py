@@ -10,7 +10,9 @@ World positions [m] map to frame pixels like highway-env's ``WorldSurface.pos2pi
 after rendering, while the viewer still centres on the same ego position.
 
 Videos are written with imageio: ``.gif`` (Pillow) or ``.mp4`` (needs ``imageio-ffmpeg``, the
-``video`` extra).
+``video`` extra). :func:`save_video` draws a legend (ego, others, plan, in highway-env's colours) in the
+top-left corner of every frame and, when given, a caption bar (for example env, seed and the ego's speed)
+along the bottom (:func:`annotate_frame`).
 """
 
 from __future__ import annotations
@@ -29,9 +31,14 @@ from mplib.errors import ParameterError
 if TYPE_CHECKING:
     from sim._driver import TrajectoryDriver
 
-__all__ = ["VideoRecorder", "draw_trajectory", "ensure_headless", "save_video", "PLAN_COLOR"]
+__all__ = ["VideoRecorder", "annotate_frame", "draw_trajectory", "ensure_headless", "save_video", "PLAN_COLOR",
+           "LEGEND"]
 
 PLAN_COLOR: tuple[int, int, int] = (220, 30, 200)  # magenta, RGB
+#: Legend entries: highway-env draws the ego green (``VehicleGraphics.EGO_COLOR``) and IDM traffic blue.
+LEGEND: tuple[tuple[str, tuple[int, int, int]], ...] = (
+    ("ego", (50, 200, 0)), ("others", (100, 200, 255)), ("plan", PLAN_COLOR))
+_CAPTION_PX = 16  # height of the caption bar [px]
 VIDEO_SUFFIXES: tuple[str, ...] = (".gif", ".mp4")
 
 
@@ -77,6 +84,51 @@ def draw_polyline(frame: NDArray[np.uint8], pixels: ArrayLike, color: tuple[int,
         pygame.draw.lines(surface, color, False, [tuple(p) for p in pts.tolist()], width)
     for p in pts[[0, -1]]:
         pygame.draw.circle(surface, color, (float(p[0]), float(p[1])), max(2, width + 1))
+    return np.ascontiguousarray(np.swapaxes(pygame.surfarray.array3d(surface), 0, 1))
+
+
+def annotate_frame(frame: ArrayLike, caption: str | None = None, legend: bool = True) -> NDArray[np.uint8]:
+    """Draw the legend and a caption on a copy of a frame.
+
+    Parameters
+    ----------
+    frame : array_like of shape (H, W, 3)
+        uint8 RGB image.
+    caption : str, optional
+        Text of a dark bar added below the frame (the output is then ``_CAPTION_PX`` rows taller).
+    legend : bool
+        Draw the :data:`LEGEND` box (coloured swatch + name per entry) in the top-left corner.
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3) or (H + 16, W, 3)
+        The annotated frame.
+    """
+    import pygame
+
+    img = np.ascontiguousarray(np.asarray(frame, dtype=np.uint8))
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ParameterError(f"A video frame must have shape (H, W, 3). Got {img.shape} instead.")
+    if not pygame.font.get_init():
+        pygame.font.init()
+    font = pygame.font.Font(None, 16)
+    h, w = img.shape[:2]
+    surface = pygame.Surface((w, h + (_CAPTION_PX if caption is not None else 0)))
+    surface.blit(pygame.surfarray.make_surface(np.swapaxes(img, 0, 1)), (0, 0))
+    if legend:
+        labels = [font.render(name, True, (255, 255, 255)) for name, _ in LEGEND]
+        box_w = 18 + max(lb.get_width() for lb in labels) + 6
+        box = pygame.Surface((box_w, 6 + 13 * len(LEGEND)))
+        box.set_alpha(170)
+        box.fill((30, 30, 30))
+        surface.blit(box, (4, 4))
+        for i, ((_, color), label) in enumerate(zip(LEGEND, labels, strict=True)):
+            y = 8 + 13 * i
+            pygame.draw.rect(surface, color, (8, y + 1, 10, 8))
+            surface.blit(label, (22, y))
+    if caption is not None:
+        pygame.draw.rect(surface, (30, 30, 30), (0, h, w, _CAPTION_PX))
+        surface.blit(font.render(caption, True, (255, 255, 255)), (4, h + 3))
     return np.ascontiguousarray(np.swapaxes(pygame.surfarray.array3d(surface), 0, 1))
 
 
@@ -189,8 +241,9 @@ class VideoRecorder:
         self.close()
 
 
-def save_video(path: str | os.PathLike[str], frames: list[NDArray[np.uint8]], fps: float = 15.0) -> Path:
-    """Write frames as a GIF or MP4.
+def save_video(path: str | os.PathLike[str], frames: list[NDArray[np.uint8]], fps: float = 15.0, *,
+               captions: str | list[str] | None = None, legend: bool = True) -> Path:
+    """Write frames as a GIF or MP4, with the legend and optional captions drawn on (:func:`annotate_frame`).
 
     Parameters
     ----------
@@ -200,6 +253,10 @@ def save_video(path: str | os.PathLike[str], frames: list[NDArray[np.uint8]], fp
         uint8 RGB frames, all the same size.
     fps : float
         Frames per second [Hz].
+    captions : str or list of str, optional
+        One caption for every frame, or one per frame (e.g. ``"highway-fast-v0 · seed 0 · 24.1 m/s"``).
+    legend : bool
+        Draw the legend (ego, others, plan) on every frame.
 
     Returns
     -------
@@ -211,6 +268,15 @@ def save_video(path: str | os.PathLike[str], frames: list[NDArray[np.uint8]], fp
     out = _check_path(path)
     if not frames:
         raise ParameterError("save_video needs at least one frame. Got 0 instead.")
+    if isinstance(captions, str) or captions is None:
+        per_frame: list[str | None] = [captions] * len(frames)
+    else:
+        per_frame = list(captions)
+        if len(per_frame) != len(frames):
+            raise ParameterError(f"save_video needs one caption per frame ({len(frames)}). "
+                                 f"Got {len(per_frame)} instead.")
+    if legend or captions is not None:
+        frames = [annotate_frame(f, c, legend) for f, c in zip(frames, per_frame, strict=True)]
     kwargs: dict[str, Any]
     if out.suffix.lower() == ".gif":
         kwargs = {"duration": 1000.0 / fps, "loop": 0}  # Pillow plugin: ms per frame

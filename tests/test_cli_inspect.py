@@ -94,3 +94,14 @@ def test_inspect_missing_file_subprocess(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "mplib.cli", "inspect", str(tmp_path / "none.csv")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "no such file" in proc.stderr
+
+
+def test_help_defaults_match_cut_config():
+    import dataclasses
+
+    from mplib._cli_inspect import CUT_DEFAULTS
+    from mplib._cuts import CutConfig
+
+    d = CutConfig()
+    assert CUT_DEFAULTS == {k: getattr(d, k) for k in CUT_DEFAULTS}
+    assert set(CUT_DEFAULTS) <= {f.name for f in dataclasses.fields(CutConfig)}

@@ -69,6 +69,10 @@ def test_one_job_table_and_plots(ltp, tmp_path):
     assert frames.shape[0] >= 10 and frames.shape[-1] == 3 and frames.max() > 0  # not black
     table = ltp.markdown_table(results, "toy")
     assert table.count("| highway-fast-v0 |") == 3 and "collision" in table
+    # a 3 s cap cut every episode short: success is n/a, not 0%
+    assert all(r["n_capped"] == 1 for r in results) and table.count("n/a (1 capped)") == 3
+    frames_v = iio.imread(video, index=None)
+    assert frames_v.shape[1] == 150 + 16  # the caption bar under each frame
     ltp.plot_outcomes(results, tmp_path / "outcomes.png")
     ltp.plot_comfort(results, tmp_path / "comfort.png")
     for name in ("outcomes.png", "comfort.png"):
@@ -77,3 +81,20 @@ def test_one_job_table_and_plots(ltp, tmp_path):
     stripped = [{k: v for k, v in r.items() if k != "samples"} for r in results]
     json.dumps(stripped)
     assert np.isfinite(results[0]["mean_speed_mps"])
+
+
+def test_success_is_counted_over_uncapped_episodes(ltp):
+    def ep(crashed, success, capped):
+        return {"crashed": crashed, "success": success, "capped": capped}
+
+    row = {"per_episode": [ep(False, True, True), ep(True, False, False), ep(False, True, False)]}
+    assert ltp.success_cell(row) == "50% (1 capped)"
+    assert ltp.success_cell({"per_episode": [ep(False, True, True)] * 2}) == "n/a (2 capped)"
+    assert ltp.success_cell({"per_episode": [ep(False, True, False)]}) == "100%"
+    result = {"env": "highway-v0", "per_episode": [{"crashed": False, "offroad": False, "duration_s": 15.0},
+                                                   {"crashed": False, "offroad": False, "duration_s": 12.0},
+                                                   {"crashed": True, "offroad": False, "duration_s": 15.0}]}
+    ltp.mark_capped(result, 15.0)  # highway-v0's own limit is 40 s: the first ran into the 15 s cap
+    assert [e["capped"] for e in result["per_episode"]] == [True, False, False]
+    ltp.mark_capped(result, 40.0)  # a cap at the env's own limit never counts
+    assert not any(e["capped"] for e in result["per_episode"])

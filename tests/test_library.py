@@ -45,14 +45,17 @@ def test_save_load_round_trip(tmp_path, library):
         np.testing.assert_array_equal(p.goal_min, q.goal_min)
         assert p.description == q.description
     data = json.loads(path.read_text())
-    assert data["format"] == "mplib-library" and data["version"] == 1
+    assert data["format"] == "mplib-library" and data["version"] == 2
+    assert loaded.segmentation == library.segmentation
+    assert "segmentation" not in data["provenance"]  # model state lives in the typed config, not provenance
     assert data["provenance"]["method"] == "probs" and data["provenance"]["seed"] == 0
 
 
 @pytest.mark.parametrize("damage, message", [
     (lambda t: t[: len(t) // 2], "truncated"),
     (lambda t: "garbage\x00" + t, "corrupted"),
-    (lambda t: t.replace('"version": 1', '"version": 99'), "version 99"),
+    (lambda t: t.replace('"version": 2', '"version": 99'), "version 99"),
+    (lambda t: t.replace('"likelihood": "fixed"', '"likelihood": "magic"'), "segmentation"),
     (lambda t: t.replace('"format": "mplib-library"', '"format": "other"'), "not an mplib library"),
     (lambda t: t.replace('"weights"', '"wheights"', 1), "weights"),
     (lambda t: t.replace('"duration_min"', '"duration_min": -1, "x"', 1), "duration"),
@@ -149,3 +152,23 @@ def test_score_on_planted_tracks(library):
     # the generating shapes are in the library: reconstructions must be far better than shape-free ones
     assert result["d_pos_m"] < 0.3 * result["d_pos_shapefree_m"]
     assert result["d_pos_p95_m"] >= result["d_pos_m"]
+
+
+def test_version_1_files_load_with_their_legacy_segmentation(tmp_path, library):
+    data = library.to_dict()
+    data["version"] = 1
+    seg = data.pop("segmentation")
+    for p in data["primitives"]:
+        p.pop("shape_factors")
+    data["provenance"] = {"segmentation": {"p_c": 0.25, "max_span": 5, "speed_ref": seg["speed_ref"],
+                                           "cuts": seg["cuts"], "goal_std": [[0.1, 0.1]]}}
+    path = tmp_path / "v1.json"
+    path.write_text(json.dumps(data))
+    old = MotionPrimitiveLibrary.load(path)
+    assert old.segmentation.p_c == 0.25 and old.segmentation.max_span == 5
+    assert old.segmentation.likelihood == "fixed"
+    assert all(p.shape_factors.shape[0] == 0 for p in old.primitives)
+    # a version-1 file without the legacy record gets the defaults
+    data["provenance"] = {}
+    path.write_text(json.dumps(data))
+    assert MotionPrimitiveLibrary.load(path).segmentation.p_c == 0.5

@@ -210,14 +210,14 @@ def test_non_uniform_dt_is_resampled(write_csv):
     for t in times:
         h = math.pi - 0.5 + 0.1 * t * 10 / 3  # unwrapped: crosses pi at t = 1.5 s
         hw = (h + math.pi) % (2 * math.pi) - math.pi
-        lines.append(f"L,S,1,{t:.3f},{10 * t:.4f},0,{hw:.6f},10")
+        lines.append(f"L,S,1,{t:.3f},{-10 * t:.4f},0,{hw:.6f},10")  # driving towards -x, heading near pi
     tracks, report = load_logs([write_csv(lines)])
     (tr,) = tracks
     assert tr.resampled and report.n_tracks_resampled == 1
     assert any("resampled" in m for m in report.messages)
     assert tr.dt == pytest.approx(0.1)
     assert tr.n == 30 and np.allclose(np.diff(tr.t), 0.1)
-    assert np.allclose(tr.x, 10 * tr.t, atol=1e-3)
+    assert np.allclose(tr.x, -10 * tr.t, atol=1e-3)
     # heading interpolated unwrapped: the missing sample at 1.1 s lies near pi, not near 0
     expected = math.pi - 0.5 + tr.t / 3
     assert np.allclose(tr.heading, expected, atol=1e-5)
@@ -367,7 +367,9 @@ def test_write_log_round_trip(bundled, tmp_path, name):
 
 def test_write_log_wraps_heading(tmp_path):
     t = np.arange(30) * 0.1
-    tr = make_track("L", "S", "1", t, 10 * t, 0 * t, 0.5 * t * 10, np.full(30, 10.0))  # 15 rad in total
+    h = 0.5 * t * 10  # 15 rad in total, driven on a circle at 10 m/s (positions agree with the heading)
+    x, y = np.r_[0, np.cumsum(np.cos(h[:-1]))], np.r_[0, np.cumsum(np.sin(h[:-1]))]
+    tr = make_track("L", "S", "1", t, x, y, h, np.full(30, 10.0))
     path = tmp_path / "w.csv"
     write_log(path, [tr])
     col = COLUMNS.index("heading_rad")

@@ -227,8 +227,14 @@ def _check_plan(traj, state):
 
 
 def test_primitive_planner_plans_on_highway(library):
+    import dataclasses
+
     env = _env("highway-fast-v0", seed=1)
     state = WorldState.from_env(env)
+    # highway-env spawns this ego 20 m behind a slower car, closer than the RSS distance (the planner then
+    # brakes, tested below): clear the ego's lane ahead so that the search itself is exercised
+    ahead = [o for o in state.others if o.lane_index == state.ego_lane_index and o.state[0] > state.ego[0]]
+    state = dataclasses.replace(state, others=[o for o in state.others if not any(o is a for a in ahead)])
     planner = PrimitivePlanner(library)
     traj = planner.plan(state)
     _check_plan(traj, state)

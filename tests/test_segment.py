@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 
 from mplib import NotFittedError, ParameterError, ProbabilisticSegmenter, SegmenterConfig, planted_tracks
-from mplib._segment import (
-    _e_step,
-    _forward_backward,
-    _model_from_library,
-    _segment_log_prior,
-    _viterbi,
+from mplib._kernel import (
     candidate_statistics,
+    e_step,
+    forward_backward,
     logsumexp,
-    segment_with_library,
+    model_from_library,
+    segment_log_prior,
+    viterbi,
 )
+from mplib._segment import segment_with_library
 
 
 @pytest.fixture(scope="module")
@@ -124,10 +124,11 @@ def test_forward_backward_is_exact(planted, fitted, max_span):
     tracks = planted.tracks[:3]
     cuts = [c[:7] for c in planted.candidate_cuts[:3]]  # at most 2^7 subsets per track
     cand = candidate_statistics(tracks, cuts, max_span, fitted.library_.config)
-    model = _model_from_library(fitted.library_)
-    _, _, log_z, score = _e_step(cand, model, 0.3, max_span)
-    alpha, log_z2 = _forward_backward(cand, score, max_span)
-    chosen = _viterbi(cand, score, max_span)
+    model = model_from_library(fitted.library_)
+    est = e_step(cand, model, 0.3, max_span)
+    log_z, score = est.log_z, est.score
+    alpha, log_z2 = forward_backward(cand, score, max_span)
+    chosen = viterbi(cand, score, max_span)
     for t in range(len(tracks)):
         sel = np.flatnonzero(cand.track == t)
         sub = candidate_statistics([tracks[t]], [cuts[t]], max_span, fitted.library_.config)
@@ -141,8 +142,8 @@ def test_forward_backward_is_exact(planted, fitted, max_span):
 def test_segment_prior_is_the_papers():
     p_c = 0.3
     spans = np.arange(1, 6)
-    np.testing.assert_allclose(np.exp(_segment_log_prior(spans, p_c)), (1 - p_c) ** (spans - 1) * p_c)
-    assert np.exp(_segment_log_prior(np.arange(1, 2000), p_c)).sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(np.exp(segment_log_prior(spans, p_c)), (1 - p_c) ** (spans - 1) * p_c)
+    assert np.exp(segment_log_prior(np.arange(1, 2000), p_c)).sum() == pytest.approx(1.0)
 
 
 def test_same_seed_same_library(planted):
@@ -190,6 +191,9 @@ def test_parameter_errors_and_unfitted():
         SegmenterConfig(p_c=0.0)
     with pytest.raises(ParameterError, match="max_span"):
         SegmenterConfig(max_span=0)
+    assert SegmenterConfig(p_c=0.01).p_c == 0.01  # below the default annealing start: still valid
+    with pytest.raises(ParameterError, match="residual_corr"):
+        SegmenterConfig(residual_corr=1.0)
     with pytest.raises(NotFittedError):
         ProbabilisticSegmenter().segment([])
     with pytest.raises(ParameterError, match="at least one track"):
@@ -203,3 +207,41 @@ def test_real_data_segmentation_is_sensible(bundled):
     n2 = sum(s.n2 for s in seg.segmentations_)
     assert 0 < n2 <= n1
     assert np.all(np.diff(seg.log_likelihood_) >= -1e-7 * np.abs(np.asarray(seg.log_likelihood_[:-1])))
+
+
+@pytest.fixture(scope="module")
+def split_lane_changes():
+    """Lane changes of different amplitudes, each split by a spurious candidate cut at its heading peak."""
+    p = planted_tracks(30, seed=7, peak_cuts=True, amplitude_spread=0.3, spurious_per_segment=0.5)
+    lc = p.names.index("lane_change_left")
+    inner = []
+    for tc, cc, lab in zip(p.true_cuts, p.candidate_cuts, p.labels, strict=True):
+        starts, ends = np.concatenate([[0], tc]), np.concatenate([tc, [np.iinfo(np.intp).max]])
+        inner.append({int(c) for c in cc for a, b, m in zip(starts, ends, lab, strict=True) if m == lc and a < c < b})
+    assert sum(map(len, inner)) >= 40  # every lane change carries its peak cut
+    return p, inner
+
+
+def _kept(seg, inner):
+    return sum(len(set(s.cuts.tolist()) & cuts) for s, cuts in zip(seg.segmentations_, inner, strict=True))
+
+
+def test_planted_lane_changes_split_at_the_heading_peak_are_merged(split_lane_changes):
+    p, inner = split_lane_changes
+    seg = ProbabilisticSegmenter(SegmenterConfig(n_primitives=5), seed=0).fit(p.tracks, p.candidate_cuts)
+    assert _kept(seg, inner) <= 0.05 * sum(map(len, inner))
+    assert any(d.startswith("lane change left") for d in (q.description for q in seg.library_.primitives))
+    # the cause of the "pieces" optimum: with i.i.d. residuals a smooth misfit (another amplitude) costs
+    # so much evidence that the pieces win; with AR(1) residuals (the default) the whole manoeuvre wins
+    iid = ProbabilisticSegmenter(SegmenterConfig(n_primitives=5, residual_corr=0.0), seed=0).fit(
+        p.tracks, p.candidate_cuts)
+    assert _kept(iid, inner) >= 0.3 * sum(map(len, inner))
+
+
+def test_planted_distinct_primitives_are_not_merged(split_lane_changes):
+    p, _ = split_lane_changes
+    for likelihood in ("fixed", "family"):
+        seg = ProbabilisticSegmenter(SegmenterConfig(n_primitives=5, likelihood=likelihood), seed=0).fit(
+            p.tracks, p.candidate_cuts)
+        prec, rec = _precision_recall([s.cuts for s in seg.segmentations_], p.true_cuts, tol=0)
+        assert rec >= 0.95 and prec >= 0.95, (likelihood, prec, rec)

@@ -83,3 +83,24 @@ def test_video_errors(tmp_path: Path) -> None:
     assert rec.close() is None  # nothing written without frames
     line = draw_polyline(np.zeros((10, 10, 3), np.uint8), [[1, 1], [8, 8]], color=(255, 0, 0), width=1)
     assert line[5, 5, 0] == 255 and line[5, 5, 1] == 0 and line[1, 8].sum() == 0
+
+
+def test_legend_and_caption(driver: TrajectoryDriver, tmp_path: Path) -> None:
+    from sim._video import LEGEND, annotate_frame, save_video
+
+    base = driver.frame()
+    out = annotate_frame(base, "highway-fast-v0 · seed 0 · 24.0 m/s")
+    assert out.shape == (base.shape[0] + 16, base.shape[1], 3)
+    for i, (_, color) in enumerate(LEGEND):  # each swatch in its colour, top-left
+        np.testing.assert_array_equal(out[8 + 13 * i + 5, 12], color)
+    bar = out[base.shape[0]:]
+    assert (bar.max(axis=2) > 200).mean() > 0.01 and np.median(bar) < 60  # white text on a dark bar
+    np.testing.assert_array_equal(out[60:base.shape[0], 200:], base[60:, 200:])  # the scene itself untouched
+    plain = annotate_frame(base, None, legend=False)
+    np.testing.assert_array_equal(plain, base)
+    gif = tmp_path / "c.gif"
+    save_video(gif, [base, base], fps=5, captions=["a", "b"])
+    frames = imageio.mimread(gif)
+    assert len(frames) == 2 and np.asarray(frames[0]).shape[0] == base.shape[0] + 16
+    with pytest.raises(ParameterError):
+        save_video(gif, [base, base], captions=["only one"])

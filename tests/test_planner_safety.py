@@ -1,0 +1,225 @@
+"""Safety by construction: RSS distances, IDM prediction, WorldState validation and regression scenes.
+
+The regression scenes rebuild the three failure kinds of the issue on a highway-fast-v0 road: a braking leader,
+a lane change into a short gap (cut-in), and a lane change that must be aborted. Each checks that the returned
+plan passes the planner's own RSS check against its prediction, and the property test checks the same on
+random scenes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mplib import bundled_library
+from mplib.errors import ParameterError
+from planner import PlannerConfig, PrimitivePlanner, WorldState
+from planner._prediction import predict_constant_speed, predict_idm
+from planner._safety import rss_safe_distance, stopping_distance
+from planner._search import _plan_collides, build_context
+from planner._world import OtherVehicle
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+IDM = (6.0, 3.0, -5.0, 10.0, 1.5, 4.0)  # highway-env IDMVehicle parameters
+
+
+@pytest.fixture(scope="module")
+def base_state():
+    env = gym.make("highway-fast-v0")
+    env.reset(seed=0)
+    state = WorldState.from_env(env)
+    yield state
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def library():
+    return bundled_library()
+
+
+def _car(x: float, lane: int, v: float, target_speed: float | None = None, lanes=("0", "1")) -> OtherVehicle:
+    index = (lanes[0], lanes[1], lane)
+    return OtherVehicle(state=np.array([x, 4.0 * lane, 0.0, v]), length=5.0, width=2.0, lane_index=index,
+                        target_lane_index=index, route=None, target_speed=v if target_speed is None else target_speed,
+                        idm=IDM)
+
+
+def _scene(base: WorldState, ego: tuple[float, float, float, float], others: list[OtherVehicle]) -> WorldState:
+    lane = base.road.network.get_closest_lane_index(np.array(ego[:2]), ego[2])
+    return dataclasses.replace(base, ego=np.array(ego, dtype=np.float64), others=others,
+                               ego_lane_index=(str(lane[0]), str(lane[1]), int(lane[2])), route=None)
+
+
+def _passes_rss(state: WorldState, plan: np.ndarray, cfg: PlannerConfig) -> bool:
+    t_max = cfg.horizon_s + 3.0 + cfg.dt
+    ctx = build_context(state, cfg, t_max)
+    return not _plan_collides(ctx, cfg, plan)
+
+
+# --- the RSS distance ---------------------------------------------------------------------------
+def test_rss_distance_analytic():
+    # equal braking: only the response distance and the standstill gap remain
+    d = rss_safe_distance(np.array(20.0), np.array(0.0), stopping_distance(np.array(20.0), 6.0), response_s=0.4,
+                          rear_brake=6.0, min_gap=1.0)
+    assert float(d) == pytest.approx(20.0 * 0.4 + 1.0)
+    # Definition 1: v ρ + ½ a ρ² + (v + a ρ)² / (2 b_min) − v_f² / (2 b_max) + d0
+    v, a, vf, rho, bmin, bmax = 30.0, 2.0, 20.0, 0.5, 5.0, 6.0
+    expect = v * rho + 0.5 * a * rho**2 + (v + a * rho) ** 2 / (2 * bmin) - vf**2 / (2 * bmax) + 1.0
+    d = rss_safe_distance(np.array(v), np.array(a), stopping_distance(np.array(vf), bmax), response_s=rho,
+                          rear_brake=bmin, min_gap=1.0)
+    assert float(d) == pytest.approx(expect)
+    # a rear vehicle that stops within its response time: its stopping distance at its own deceleration
+    d = rss_safe_distance(np.array(2.0), np.array(-8.0), np.array(0.0), response_s=0.4, rear_brake=5.0, min_gap=0.0)
+    assert float(d) == pytest.approx(2.0**2 / 16.0)
+    # never negative; crashed vehicles stop within v * 1 s
+    assert float(rss_safe_distance(np.array(5.0), np.array(0.0), np.array(100.0), response_s=0.4,
+                                   rear_brake=5.0, min_gap=1.0)) == pytest.approx(1.0)
+    assert float(stopping_distance(np.array(30.0), 6.0, np.array(True))) == pytest.approx(30.0)
+
+
+# --- prediction -----------------------------------------------------------------------------------
+def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
+    x0 = float(base_state.ego[0]) + 100.0
+    follower = _car(x0, 1, 25.0)
+    stopped = _car(x0 + 60.0, 1, 0.0, target_speed=0.0)
+    state = _scene(base_state, (x0 - 200.0, 8.0, 0.0, 20.0), [follower, stopped])
+    times = np.arange(0, 8.01, 0.1)
+    idm = predict_idm(state, times)
+    cv = predict_constant_speed(state, times)
+    gap = idm.xy[1, :, 0] - idm.xy[0, :, 0] - 5.0
+    assert np.all(gap > 0.0), "IDM prediction runs into the stopped car"
+    assert idm.speed_t[0, -1] < 3.0 and np.all(np.diff(idm.speed_t[0]) <= 1e-9)
+    assert np.all(idm.speed_t[0] >= 0.0) and np.all(np.abs(np.diff(idm.speed_t[0])) <= 6.0 * 0.1 + 1e-9)
+    assert cv.xy[0, -1, 0] > idm.xy[1, -1, 0], "constant speed drives through it"
+    # free road: the first step follows IDM's free-road term a (1 − (v / v0)^δ)
+    free = _car(x0, 1, 20.0, target_speed=30.0)
+    state = _scene(base_state, (x0 - 200.0, 8.0, 0.0, 20.0), [free])
+    pred = predict_idm(state, np.array([0.0, 0.25]))
+    assert pred.speed_t[0, 1] == pytest.approx(20.0 + 0.25 * 3.0 * (1 - (20.0 / 30.0) ** 4))
+
+
+# --- WorldState validation ----------------------------------------------------------------------
+@pytest.mark.parametrize("ego, field", [((np.nan, 4.0, 0.0, 20.0), "x"), ((100.0, 4.0, np.nan, 20.0), "theta"),
+                                        ((100.0, 4.0, 0.0, np.inf), "v"), ((100.0, 4.0, 0.0, 1e6), "v")])
+def test_plan_rejects_non_finite_ego(base_state, library, ego, field):
+    state = dataclasses.replace(base_state, ego=np.array(ego))
+    with pytest.raises(ParameterError, match=f"WorldState.ego {field}"):
+        PrimitivePlanner(library, PlannerConfig()).plan(state)
+
+
+def test_plan_rejects_non_finite_other(base_state, library):
+    bad = dataclasses.replace(base_state.others[0], state=np.array([np.nan, 0.0, 0.0, 20.0]))
+    state = dataclasses.replace(base_state, others=[bad, *base_state.others[1:]])
+    with pytest.raises(ParameterError, match=r"WorldState.others\[0\]"):
+        PrimitivePlanner(library).plan(state)
+
+
+# --- regression scenes --------------------------------------------------------------------------
+def test_braking_leader(base_state, library):
+    """A leader 30 m ahead braking to a stop: constant-speed prediction without RSS sees no danger."""
+    x = float(base_state.ego[0])
+    leader = _car(x + 30.0, 1, 20.0, target_speed=0.0)  # IDM target 0: it brakes at up to 6 m/s^2
+    left, right = _car(x + 2.0, 0, 26.0), _car(x + 2.0, 2, 26.0)  # both neighbour lanes taken
+    state = _scene(base_state, (x, 4.0, 0.0, 26.0), [leader, left, right])
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert _passes_rss(state, plan, cfg) or planner.info.emergency
+    assert plan[10, 4] < 26.0 - 3.0  # braking within the first second
+    # against the leader's worst case (6 m/s^2 from now on), the plan, then 5 m/s^2 braking, stays behind
+    t = plan[:, 0]
+    lead_x = x + 30.0 + np.where(t < 20 / 6, 20 * t - 3 * t**2, 20**2 / 12)
+    assert np.all(lead_x - plan[:, 1] - 5.0 > 0.0)
+
+
+def test_cut_in_into_a_short_gap_is_refused(base_state, library):
+    """A slow leader ahead, and a gap in the next lane that is short to its follower: stay in lane."""
+    x = float(base_state.ego[0])
+    slow = _car(x + 70.0, 1, 20.0)  # beyond the RSS distance (58 m) at t = 0
+    gap_leader, gap_follower = _car(x + 12.0, 0, 25.0), _car(x - 9.0, 0, 30.0)
+    blocked = _car(x + 1.0, 2, 28.0)
+    state = _scene(base_state, (x, 4.0, 0.0, 28.0), [slow, gap_leader, gap_follower, blocked])
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    plan = PrimitivePlanner(library, cfg).plan(state)
+    assert np.all(plan[:, 2] > 2.0), "the plan enters the short gap in lane 0"
+    assert _passes_rss(state, plan, cfg)
+    # the same scene without RSS and with constant-speed prediction takes the gap (what used to happen)
+    loose = cfg.with_overrides({"rss": False, "prediction": "constant_speed"})
+    assert not _passes_rss(state, PrimitivePlanner(library, loose).plan(state), cfg)
+
+
+def test_aborted_lane_change(base_state, library):
+    """Half-way into lane 0 when a fast car closes in there from behind: the plan stays safe to both lanes."""
+    x = float(base_state.ego[0])
+    closing = _car(x - 14.0, 0, 33.0)
+    leader = _car(x + 40.0, 1, 24.0)
+    state = _scene(base_state, (x, 2.2, -0.08, 25.0), [closing, leader])
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert _passes_rss(state, plan, cfg) or planner.info.emergency
+    assert plan[-1, 2] > 3.0, "the plan does not abort the lane change in front of the closing car"
+    # and the closing car (constant speed, it brakes only once the ego is on its lane) never reaches the ego
+    cx = x - 14.0 + 33.0 * plan[:, 0]
+    beside = plan[:, 2] < 2.0 + 0.3  # boxes overlap laterally (half widths 1 m each, 0.3 m margin)
+    assert np.all(~beside | (plan[:, 1] - cx > 5.0))
+
+
+# --- property: every returned plan passes the safe-distance check against its prediction -------------
+scene = st.tuples(
+    st.floats(10.0, 30.0),  # ego speed
+    st.sampled_from([0, 1, 2]),  # ego lane
+    st.lists(st.tuples(st.floats(-60.0, 90.0), st.sampled_from([0, 1, 2]), st.floats(0.0, 30.0),
+                       st.floats(0.0, 30.0)), min_size=0, max_size=6),
+)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scene)
+def test_every_returned_plan_passes_the_rss_check(base_state, library, params):
+    v, lane, cars = params
+    x = float(base_state.ego[0])
+    others = [_car(x + dx, ln, vo, target_speed=tv) for dx, ln, vo, tv in cars
+              if abs(dx) > 6.0 or ln != lane]  # no car overlapping the ego at t = 0
+    state = _scene(base_state, (x, 4.0 * lane, 0.0, v), others)
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert plan.shape[1] == 5 and np.all(np.isfinite(plan))
+    if not planner.info.emergency:  # search and braking plans are checked; the last resort is the hardest braking
+        assert _passes_rss(state, plan, cfg)
+    else:
+        np.testing.assert_allclose(plan[:, 4], np.maximum(v - cfg.emergency_decel * plan[:, 0], 0.0), atol=1e-9)
+    acc = np.diff(plan[:, 4]) / np.diff(plan[:, 0])
+    assert np.all(acc <= cfg.max_accel + 1e-6) and np.all(acc >= -cfg.emergency_decel - 1e-6)
+
+
+def test_oncoming_traffic_in_the_overtaking_lane(library):
+    """two-way-v0: in the other carriageway's lane with an oncoming car, the plan returns to its own lane."""
+    env = gym.make("two-way-v0")
+    env.reset(seed=0)
+    base = WorldState.from_env(env)
+    x = 200.0
+    oncoming = OtherVehicle(state=np.array([x + 150.0, 0.0, np.pi, 20.0]), length=5.0, width=2.0,
+                            lane_index=("b", "a", 0), target_lane_index=("b", "a", 0), route=None,
+                            target_speed=20.0, idm=IDM)
+    state = dataclasses.replace(base, ego=np.array([x, 0.0, 0.0, 20.0]), ego_lane_index=("a", "b", 0),
+                                others=[oncoming], route=None)
+    cfg = PlannerConfig.for_env("two-way-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert _passes_rss(state, plan, cfg) or planner.info.emergency
+    # it leaves the shared lane or slows down: the oncoming car closes at 40 m/s from 150 m
+    assert plan[-1, 2] > 2.0 or plan[-1, 4] < 20.0 - 2.0
+    # without the check the same scene keeps going (sanity of the test)
+    loose = PrimitivePlanner(library, cfg.with_overrides({"rss": False})).plan(state)
+    assert not _passes_rss(state, loose, cfg)
+    env.close()

@@ -1,0 +1,103 @@
+"""Every scenario: a documented time limit, and a short closed-loop smoke episode through the driver."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from mplib import toy_library
+from sim import SCENARIOS
+from sim._evaluate import EpisodeRunner, time_limit
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+NEW = ("exit-v0", "two-way-v0", "u-turn-v0", "racetrack-v0", "lane-keeping-v0")
+
+
+def test_every_scenario_has_a_time_limit_and_a_success_definition():
+    assert set(NEW) <= set(SCENARIOS)
+    for sc in SCENARIOS.values():
+        assert math.isfinite(sc.time_limit_s) and sc.time_limit_s > 0
+        assert sc.success and sc.gym_id.startswith("mplib/Primitive")
+    # merge-v0 and two-way-v0 have no duration of their own: a fixed cap, which a 'duration' override cannot move
+    for env_id in ("merge-v0", "two-way-v0", "lane-keeping-v0"):
+        assert not SCENARIOS[env_id].uses_duration
+        assert time_limit(env_id, {"duration": 5}) == SCENARIOS[env_id].time_limit_s
+    assert time_limit("highway-fast-v0", {"duration": 5}) == 5.0
+    assert SCENARIOS["exit-v0"].has_destination and SCENARIOS["intersection-v0"].has_destination
+
+
+@pytest.mark.parametrize("env_id", NEW)
+@pytest.mark.parametrize("policy", ["primitives", "idm"])
+def test_smoke_episode(env_id, policy):
+    """Three seconds of driving: the substitute ego satisfies each env's reward, observation and termination."""
+    runner = EpisodeRunner(env_id, policy, toy_library() if policy == "primitives" else None, max_episode_s=3.0)
+    try:
+        res = runner.run(0)
+        assert runner.driver.observe() is not None
+        assert math.isfinite(runner.driver.reward())
+    finally:
+        runner.close()
+    m = res.metrics
+    assert m["duration_s"] > 0 and m["decisions"] >= 1
+    assert (m["arrived"] is None) == (not SCENARIOS[env_id].has_destination)
+    for key in ("collision_ego_caused", "collision_other", "acc_p95", "acc_max", "plan_cpu_ms_p50"):
+        assert key in m
+    if policy == "primitives" and res.acc.size:
+        assert float(np.max(res.acc)) <= 6.0 + 1e-6  # the vehicle's longitudinal limits, frame to frame
+
+
+def test_env_config_reaches_highway_env():
+    runner = EpisodeRunner("highway-fast-v0", "idm", env_config={"lanes_count": 2, "vehicles_count": 5,
+                                                                 "duration": 2})
+    try:
+        assert runner.driver.config["lanes_count"] == 2 and runner.limit == 2.0
+        res = runner.run(1)
+        assert {tuple(v.lane_index)[2] for v in runner.driver.road.vehicles} <= {0, 1}
+        assert res.metrics["duration_s"] == pytest.approx(2.0, abs=0.25)
+    finally:
+        runner.close()
+
+
+def test_exit_route_leads_to_the_exit_lane():
+    """exit-v0's ego gets the exit as destination, and the route cost pulls it towards the exit lane."""
+    import gymnasium as gym
+
+    from planner import PlannerConfig, WorldState
+    from planner._road import route_lanes
+    from planner._search import build_context
+
+    env = gym.make("exit-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    u.vehicle.position = np.array([380.0, 0.0])
+    u.vehicle.on_state_update()
+    state = WorldState.from_env(env)
+    assert state.route is not None and state.route[-1][:2] == ("2", "exit")
+    ctx = build_context(state, PlannerConfig(), 8.0)
+    lanes = route_lanes(state.road.network, ctx.path.lane_indices)
+    assert lanes is not None and lanes[-2] == ("1", "2", int(u.config["lanes_count"]))
+    assert ctx.route_path is not ctx.path
+    env.close()
+
+
+def test_episode_does_not_depend_on_scenarios_run_before_it() -> None:
+    # highway-env's intersection-v0 overwrites the traffic class's IDM parameters when it builds its vehicles;
+    # the driver restores them, so the same seed gives the same highway episode whatever ran before
+    from sim import EpisodeRunner, TrajectoryDriver
+
+    def highway() -> dict:
+        runner = EpisodeRunner("highway-fast-v0", "idle")
+        try:
+            return {k: v for k, v in runner.run(3).metrics.items() if "ms" not in k}
+        finally:
+            runner.close()
+
+    before = highway()
+    junction = TrajectoryDriver("intersection-v0")
+    junction.reset(seed=0)
+    junction.close()
+    assert highway() == before
