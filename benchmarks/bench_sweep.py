@@ -24,7 +24,6 @@ Usage: python benchmarks/bench_sweep.py [--json] [--episodes 100] [--policy idm]
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import signal
@@ -44,7 +43,9 @@ def log(msg: str) -> None:
 
 
 def _warm() -> None:
-    importlib.import_module("sim._evaluate")  # gymnasium, highway-env, scipy, planner
+    import sim
+
+    _ = sim.EpisodeRunner  # imports gymnasium, highway-env, scipy, planner
 
 
 def _cpu_seconds() -> float:

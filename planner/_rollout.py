@@ -17,12 +17,11 @@ instead of the DMP's basis-function interpolation. It reproduces ``library.rollo
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mplib._dmp import forcing_scale
+from mplib import MotionPrimitiveLibrary, forcing_scale
 
 __all__ = ["RolloutCache"]
 
@@ -44,7 +43,8 @@ class RolloutCache:
         Samples per cached rollout (covers the longest edge and its tail).
     """
 
-    def __init__(self, library: Any, durations: Sequence[FloatArray], dt: float, n_steps: int) -> None:
+    def __init__(self, library: MotionPrimitiveLibrary, durations: Sequence[FloatArray], dt: float,
+                 n_steps: int) -> None:
         self.library = library
         self.dt = float(dt)
         self.n_steps = int(n_steps)

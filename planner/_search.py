@@ -44,7 +44,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from mplib import to_kinematic, wrap_angle
+from mplib import MotionPrimitiveLibrary, to_kinematic, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms
 from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
@@ -423,13 +423,13 @@ class PrimitivePlanner:
         Diagnostics of the last call.
     """
 
-    def __init__(self, library: object, config: PlannerConfig | None = None) -> None:
+    def __init__(self, library: MotionPrimitiveLibrary, config: PlannerConfig | None = None) -> None:
         self.library = library
         self.config = config if config is not None else PlannerConfig()
         self.info = PlanInfo()
         self._last_plan: FloatArray | None = None
         self._last_time = -math.inf
-        self._prims = list(getattr(library, "primitives"))  # noqa: B009 - duck-typed library
+        self._prims = list(library.primitives)
         self._dur_grid = self._duration_grid()
         self._dur_mid = np.array([float(g[len(g) // 2]) for g in self._dur_grid])  # [s] typical duration
         cfg = self.config
@@ -439,7 +439,7 @@ class PrimitivePlanner:
         self._hmax = np.array([float(p.goal_max[0]) for p in self._prims])
         self._speed_grid_deep = [self._goal_grid(m, 1, cfg.n_goal_speed_deep) for m in range(len(self._prims))]
         # log_prior_speed(m, v) = c_m - 0.5 ((v - mu_m) / sd_m)^2: recover c, mu, sd from three speeds once
-        lp = np.stack([np.asarray(library.log_prior_speed(np.arange(len(self._prims)), v), dtype=np.float64)  # type: ignore[attr-defined]
+        lp = np.stack([np.asarray(library.log_prior_speed(np.arange(len(self._prims)), v), dtype=np.float64)
                        for v in (0.0, 1.0, 2.0)])
         curv = lp[0] - 2.0 * lp[1] + lp[2]  # = -1 / sd^2
         self._lp_a = -0.5 * curv  # logp(v) = lp0 + b v - a v^2

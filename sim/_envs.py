@@ -324,7 +324,7 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
     def __init__(
         self,
         env_id: str = "highway-fast-v0",
-        library: Any = None,
+        library: MotionPrimitiveLibrary | str | PathLike[str] | None = None,
         *,
         mode: Mode = "kinematic",
         config: dict[str, Any] | None = None,
