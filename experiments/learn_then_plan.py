@@ -19,7 +19,7 @@ The project's main pipeline in one command:
 Episodes. ``--episodes`` (default 3) per env and policy, except highway-v0 (15 Hz simulation, about
 5 simulated steps per second of wall time): at most 2 episodes, each capped at ``--highway-v0-seconds``
 (default 15 s of its 40 s). ``--quick`` is a smoke run: 1 episode per env and policy, every episode
-capped at 5 s, a short GIF. With the defaults the script ran in 31 s of wall time on the 2-core x86-64
+capped at 5 s, a short GIF. With the defaults the script ran in 37 s of wall time on the 2-core x86-64
 development box (``--jobs 2`` evaluations in parallel; December 2026). An episode stopped by that cap
 neither succeeded nor failed: ``results.md`` marks its success as n/a.
 
