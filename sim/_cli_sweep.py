@@ -6,44 +6,31 @@ Building the parser imports nothing heavy; Dask, highway-env and pyarrow load in
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from typing import Any
 
+from mplib._cliutil import int_arg
 from mplib.errors import ParameterError
 
 __all__ = ["register", "run_sweep_command"]
 
 
-def _workers_arg(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {value}")
-    return value
-
-
 def run_sweep_command(args: argparse.Namespace) -> int:
     """Entry point of ``mplib sweep``; returns the exit code."""
+    from mplib._cliutil import check_output_dir, emit
     from sim._sweep import load_spec, run_sweep
 
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec)  # a bad spec fails before the output folder is created
     if args.scheduler is not None and not args.scheduler.strip():
         raise ParameterError("--scheduler needs an address such as tcp://host:8786.")
+    check_output_dir(args.output)
     result = run_sweep(spec, args.output, workers=args.workers, scheduler=args.scheduler,
                        table_format=args.format, progress=not args.quiet, plots=not args.no_plots)
     payload: dict[str, Any] = {"spec": args.spec, **result.to_dict()}
-    if args.json:
-        sys.stdout.write(json.dumps(payload) + "\n")
-        return 0
-    print(f"{result.episodes_total} episodes: {result.episodes_run} run ({result.episodes_failed} with an error), "
-          f"{result.episodes_skipped} already in the table; {result.seconds:.1f} s")
-    print(f"  episodes: {result.episodes_table}")
-    print(f"  summary:  {result.summary_table}")
-    for p in result.plots:
-        print(f"  plot:     {p}")
+    lines = [f"{result.episodes_total} episodes: {result.episodes_run} run ({result.episodes_failed} with an error), "
+             f"{result.episodes_skipped} already in the table; {result.seconds:.1f} s",
+             f"  episodes: {result.episodes_table}", f"  summary:  {result.summary_table}"]
+    lines += [f"  plot:     {p}" for p in result.plots]
+    emit(args, payload, "\n".join(lines))
     return 0
 
 
@@ -58,7 +45,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("spec", metavar="SPEC.toml", help="sweep spec (TOML)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_workers_arg, default=None, metavar="N",
+    where.add_argument("--workers", type=int_arg(0), default=None, metavar="N",
                        help="local cluster of N worker processes (default: one per core; 0: in this process)")
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="use a running Dask scheduler, e.g. tcp://host:8786")
