@@ -53,7 +53,9 @@ The M-step (closed form, mixture of factor analysers) solves for :math:`\Theta =
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -509,10 +511,7 @@ class SuffStats:
     @staticmethod
     def total(parts: Sequence[SuffStats]) -> SuffStats:
         """Sum of per-partition statistics, in order."""
-        out = parts[0]
-        for p in parts[1:]:
-            out = out + p
-        return out
+        return functools.reduce(operator.add, parts)
 
 
 def suff_stats(cand: Candidates, omega: FloatArray, rank: int, ez: FloatArray | None = None,
@@ -774,10 +773,7 @@ class RangeStats:
     @staticmethod
     def total(parts: Sequence[RangeStats]) -> RangeStats:
         """Reduce per-partition ranges, in order."""
-        out = parts[0]
-        for p in parts[1:]:
-            out = out + p
-        return out
+        return functools.reduce(operator.add, parts)
 
 
 def range_stats(cand: Candidates, sel: NDArray[np.intp], labels: NDArray[np.intp], nm: FloatArray) -> RangeStats:
