@@ -8,6 +8,8 @@ with the same hyperparameters (highway-env's own SB3 examples: an MLP of 256 × 
   range) behind :class:`sim.DiscretePrimitiveActions` with lane choices only (keep lane, lane -1, lane +1, each
   with the speed changes of ``--speed-changes``, 1 s each, driven by the library's primitives), discounted per
   second (semi-MDP: ``γ_s ** info["duration"]``, :mod:`sim._sb3`);
+- ``shielded``: the same, with the env's safety shield on (``config["safety_shield"]``: an action whose trajectory
+  fails the planner's RSS check is replaced by in-lane braking and charged ``shield_penalty``);
 - ``meta``: highway-env's env of the same scenario, with its ``DiscreteMetaAction`` and its own reward, discounted
   per step (one step is one second there, so both discount the same per second).
 
@@ -40,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-KINDS = ("primitive", "meta")
+KINDS = ("primitive", "shielded", "meta")
+KIND_LABELS = {"primitive": "primitives", "shielded": "primitives + safety shield", "meta": "DiscreteMetaAction"}
 HIDDEN = [256, 256]
 
 
@@ -60,16 +63,17 @@ def _import_sb3() -> Any:
 def make_env(kind: str, scenario: str, library: str | None = None,
              speed_changes: tuple[float, ...] = (-5.0, -2.0, 0.0, 2.0, 5.0), config: dict[str, Any] | None = None
              ) -> Any:
-    """One env of ``kind`` ``"primitive"`` or ``"meta"`` for the highway-env id ``scenario``."""
+    """One env of ``kind`` ``"primitive"``, ``"shielded"`` or ``"meta"`` for the highway-env id ``scenario``."""
     import gymnasium as gym
 
     import sim
     from sim import DiscretePrimitiveActions
 
     limit = sim.SCENARIOS[scenario].time_limit_s
-    if kind == "primitive":
+    if kind in ("primitive", "shielded"):
         gym_id = sim.SCENARIOS[scenario].gym_id
-        env = gym.make(gym_id, library=library, config=dict(config or {}))
+        env = gym.make(gym_id, library=library,
+                       config={**(config or {}), "safety_shield": kind == "shielded"})
         return DiscretePrimitiveActions(env, lanes=(0, -1, 1), speed_changes=speed_changes, primitives=())
     if kind == "meta":
         import warnings
@@ -87,7 +91,7 @@ def make_env(kind: str, scenario: str, library: str | None = None,
 
 def step_facts(kind: str, env: Any, info: dict[str, Any]) -> tuple[float, float, bool, bool, str | None]:
     """``(duration [s], mean speed [m/s], crashed, offroad, end)`` of the last step."""
-    if kind == "primitive":
+    if kind != "meta":
         return float(info["duration"]), float(info["mean_speed"]), bool(info["crashed"]), bool(info["offroad"]), \
             info.get("end")
     base = env.unwrapped
@@ -156,7 +160,7 @@ def make_curve_callback(kind: str, rows: list[dict[str, Any]], tag: dict[str, An
             for i, info in enumerate(infos):
                 a = self.acc[i]
                 a["return"] += float(rewards[i])
-                if kind == "primitive":
+                if kind != "meta":
                     dt, speed = float(info["duration"]), float(info["mean_speed"])
                     c, o = bool(info["crashed"]), bool(info["offroad"])
                 else:
@@ -182,13 +186,13 @@ def build_model(sb3: Any, algo: str, kind: str, venv: Any, seed: int, gamma: flo
     from sim import SemiMDPCallback, semi_mdp_kwargs
 
     policy_kwargs = {"net_arch": HIDDEN}
-    semi = semi_mdp_kwargs(algo, gamma) if kind == "primitive" else {"gamma": gamma}
-    callbacks: list[Any] = [SemiMDPCallback()] if (kind == "primitive" and algo == "ppo") else []
+    semi = semi_mdp_kwargs(algo, gamma) if kind != "meta" else {"gamma": gamma}
+    callbacks: list[Any] = [SemiMDPCallback()] if (kind != "meta" and algo == "ppo") else []
     if algo == "ppo":
         model = sb3.PPO("MlpPolicy", venv, seed=seed, n_steps=max(16, 512 // n_envs), batch_size=64, n_epochs=10,
                         learning_rate=5e-4, policy_kwargs=policy_kwargs, verbose=0, device="cpu", **semi)
     else:
-        if kind == "primitive":
+        if kind != "meta":
             semi = {**semi, "gamma": gamma}  # unused by the semi-MDP buffer, recorded for the reader
         model = sb3.DQN("MlpPolicy", venv, seed=seed, learning_rate=5e-4, buffer_size=15_000,
                         learning_starts=min(200, timesteps // 4), batch_size=32, train_freq=1, gradient_steps=1,
@@ -239,7 +243,7 @@ def plot_curve(path: Path, curve: list[dict[str, Any]], window: int = 20) -> Non
     for algo, kind, seed in groups:
         rows = [r for r in curve if (r["algo"], r["env"], r["seed"]) == (algo, kind, seed)]
         x = np.array([r["timesteps"] for r in rows])
-        label = f"{algo.upper()} {'primitives' if kind == 'primitive' else 'DiscreteMetaAction'} (seed {seed})"
+        label = f"{algo.upper()} {KIND_LABELS[kind]} (seed {seed})"
         for ax, key in zip(axes, ("mean_speed", "crashed", "length_s"), strict=True):
             y = np.array([float(r[key]) for r in rows])
             k = min(window, len(y))
@@ -261,7 +265,7 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
     lines = []
     for r in rows:
         lines.append(
-            f"| {r['algo'].upper()} | {'primitives' if r['env'] == 'primitive' else 'DiscreteMetaAction'} "
+            f"| {r['algo'].upper()} | {KIND_LABELS[r['env']]} "
             f"| {r['timesteps']} | {r['seeds']} | {r['episodes']} | {r['return_mean']:.1f} ± {r['return_std']:.1f} "
             f"| {r['collision_rate']:.0%} | {r['offroad_rate']:.0%} | {r['mean_speed_mps']:.1f} "
             f"| {r['length_s']:.1f} | {r['truncation_rate']:.0%} | {r['train_seconds']:.0f} |")
@@ -314,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--library", default=None, help="saved library (default: mplib.bundled_library())")
     parser.add_argument("--algo", nargs="+", choices=("ppo", "dqn"), default=["ppo"], help="algorithms to train")
     parser.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS),
-                        help="which action spaces to train: primitive, meta (the peer)")
+                        help="which action spaces to train: primitive, shielded (primitives behind the safety shield), "
+                             "meta (the peer)")
     parser.add_argument("--timesteps", type=int, default=2000, help="training decisions per agent")
     parser.add_argument("--n-envs", type=int, default=2, help="environments per agent (in one process)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")

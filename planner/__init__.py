@@ -11,6 +11,7 @@ from planner._config import PlannerConfig
 from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._safety import rss_safe_distance
 from planner._search import PlanInfo, PrimitivePlanner, lane_following_plan
+from planner._shield import SafetyShield, ShieldDecision
 from planner._world import OtherVehicle, WorldState
 
 __all__ = [
@@ -22,6 +23,8 @@ __all__ = [
     "PlannerConfig",
     "Prediction",
     "PrimitivePlanner",
+    "SafetyShield",
+    "ShieldDecision",
     "WorldState",
     "box_corners",
     "boxes_overlap",

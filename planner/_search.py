@@ -407,6 +407,18 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
     return np.column_stack([t, pts, theta, v])
 
 
+def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
+    """Gentlest in-lane braking plan (comfort to emergency deceleration) that passes the collision check.
+
+    None where no braking plan passes.
+    """
+    for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():  # [m/s^2]
+        plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+        if not _plan_collides(ctx, cfg, plan):
+            return plan
+    return None
+
+
 class PrimitivePlanner:
     """Plan with a motion-primitive library by beam search (see the module docstring).
 
@@ -623,16 +635,7 @@ class PrimitivePlanner:
         return plan
 
     def _braking_plan(self, ctx: SearchContext) -> FloatArray | None:
-        """Gentlest in-lane braking plan (comfort to emergency deceleration) that passes the collision check.
-
-        None where no braking plan passes.
-        """
-        cfg = self.config
-        for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():  # [m/s^2]
-            plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-            if not _plan_collides(ctx, cfg, plan):
-                return plan
-        return None
+        return braking_plan(ctx, self.config)
 
     def _select(self, nodes: dict[str, list], candidates: list[int], budget: int, horizon_k: int) -> list[int]:
         """Best nodes by cost rate, one per (lane, speed bin) first, then the rest by cost."""

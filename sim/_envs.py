@@ -71,6 +71,14 @@ Episode end and time
     underlying env) or ``"time_limit"``. Stepping after the end, or before the first reset, raises
     :class:`ResetNeeded`.
 
+Safety shield (``config["safety_shield"]``, default False)
+    When True, every action's trajectory goes through :class:`planner.SafetyShield` before it is driven: the
+    planner's own check (box overlap with the IDM-predicted road users and the RSS safe distance to every leader
+    and new follower, continued by an emergency stop to the planner's horizon). An action that fails is replaced by
+    the gentlest in-lane braking that passes (``info["shielded"]``), and the reward charges ``shield_penalty``
+    for it. This is shielding in the sense of Alshiekh et al. (2018): the agent still chooses every manoeuvre,
+    and the shield only vetoes the unsafe ones.
+
 Semi-MDP
     Steps last ``info["duration"]`` seconds (the time actually driven, ``T`` or less). Discount a step's future by
     ``γ_s ** info["duration"]`` with a per-second ``γ_s``, not by a fixed per-step γ (:mod:`sim._sb3` applies this
@@ -92,6 +100,7 @@ from numpy.typing import NDArray
 
 from mplib import MotionPrimitiveLibrary, primitive_trajectory, wrap_angle
 from mplib.errors import MplibError, ParameterError
+from planner import SafetyShield
 from sim._driver import TrajectoryDriver
 from sim._reward import REWARD_KEYS, RewardConfig, step_reward
 from sim._scenarios import SCENARIOS
@@ -111,7 +120,7 @@ MAX_ACTION_DURATION_S = 2.0
 #: Lane width assumed by the lane-scale heading bound [m] (highway-env's default lane).
 LANE_WIDTH_M = 4.0
 #: Keys of ``config`` read by PrimitiveEnv itself (the others configure highway-env).
-ENV_KEYS: tuple[str, ...] = (*REWARD_KEYS, "action_range", "heading_frame", "max_action_duration")
+ENV_KEYS: tuple[str, ...] = (*REWARD_KEYS, "action_range", "heading_frame", "max_action_duration", "safety_shield")
 
 
 class ResetNeeded(MplibError, _GymResetNeeded):
@@ -399,6 +408,11 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
                                        shape=(1,), dtype=np.float32),
             }
         )
+        shield = own.get("safety_shield", False)
+        if not isinstance(shield, bool | np.bool_):
+            raise ParameterError(f"The 'safety_shield' key of the PrimitiveEnv config must be True or False. "
+                                 f"Got {shield!r} instead.")
+        self.shield: SafetyShield | None = SafetyShield() if shield else None
         self._counts = np.array([max(float(p.n_segments), 0.0) for p in self.library.primitives])
         self._plan: NDArray[np.float64] | None = None
         self._running = False
@@ -687,7 +701,8 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
             :data:`END_REASONS`); ``duration`` [s] driven (the semi-MDP step length); ``time``, ``time_left``,
             ``time_limit`` [s]; ``primitive``, ``goal``, ``action_duration`` [s] (after clipping);
             ``tracking_error`` [m]; ``reward_terms`` (dict); ``clipped`` (bool) and, when clipped,
-            ``requested``.
+            ``requested``; ``shielded`` (the safety shield replaced the action by in-lane braking) and
+            ``shield_emergency`` (even the gentlest braking failed its check: the strongest braking was used).
 
         Raises
         ------
@@ -702,6 +717,10 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         m, goal, duration, clipped = self.resolve_action(action)
         driver = self.driver
         plan = self.plan(m, goal, duration)
+        shielded = emergency = False
+        if self.shield is not None:
+            decision = self.shield(driver.world_state(), plan)
+            plan, shielded, emergency = decision.plan, decision.intervened, decision.emergency
         remaining = self.time_limit - driver.time
         drive_s = min(duration, remaining) if remaining > 0.5 * driver.dt_sim else driver.dt_sim
         result = driver.follow(plan, drive_s, stop_on_crash=True, stop_on_offroad=True)
@@ -715,7 +734,7 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
         if self.reward_config.reward_type == "mplib":
             terms, self._last_accel = step_reward(self.reward_config, driver.road, result.executed,
                                                   crashed=result.crashed, offroad=result.offroad, arrived=arrived,
-                                                  previous_acceleration=self._last_accel)
+                                                  previous_acceleration=self._last_accel, shielded=shielded)
             reward, reward_terms = terms.total, terms.as_dict()
         else:
             reward, reward_terms = float(result.reward), {"highway-env": float(result.reward)}
@@ -745,6 +764,8 @@ class PrimitiveEnv(gym.Env[Any, dict[str, Any]]):
             "tracking_error": result.tracking_error,
             "reward_terms": reward_terms,
             "clipped": bool(clipped),
+            "shielded": bool(shielded),
+            "shield_emergency": bool(emergency),
         }
         if clipped:
             info["requested"] = clipped

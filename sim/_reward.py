@@ -26,7 +26,9 @@ Configuration, highway-env style, through the env's ``config`` (keys and default
 ``reward_type`` (``"mplib"`` or ``"highway-env"``: the underlying env's own reward, accumulated per frame as
 before), ``speed_reward`` [1/s], ``reward_speed_range`` [m/s] (shared with highway-env; default the scenario's
 own, else half the lane speed limit to the limit), ``lane_centering_reward`` [1/s], ``comfort_reward`` [1/s],
-``crash_penalty``, ``offroad_penalty``, ``arrival_reward``.
+``crash_penalty``, ``offroad_penalty``, ``arrival_reward``, ``shield_penalty`` (charged once for every step whose
+action the safety shield replaced, ``config["safety_shield"] = True`` only: the agent learns to propose safe
+actions instead of leaning on the shield).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ REWARD_DEFAULTS: dict[str, Any] = {
     "crash_penalty": -10.0,  # once, about 12 s of driving inside the band
     "offroad_penalty": -10.0,  # once
     "arrival_reward": 5.0,  # once, on reaching the destination (intersection-v0, exit-v0)
+    "shield_penalty": -1.0,  # once per step the safety shield replaced (config["safety_shield"] only)
 }
 #: Every reward key read from ``config`` (the others go to highway-env unchanged).
 REWARD_KEYS: tuple[str, ...] = (*REWARD_DEFAULTS, "reward_speed_range")
@@ -95,6 +98,8 @@ class RewardConfig:
         One-off penalties (≤ 0).
     arrival_reward : float
         One-off reward on arrival (≥ 0).
+    shield_penalty : float
+        Charged for each step the safety shield replaced (≤ 0).
     """
 
     reward_type: str = "mplib"
@@ -105,6 +110,7 @@ class RewardConfig:
     crash_penalty: float = -10.0
     offroad_penalty: float = -10.0
     arrival_reward: float = 5.0
+    shield_penalty: float = -1.0
 
     @classmethod
     def from_config(cls, config: dict[str, Any], default_range: tuple[float, float]) -> RewardConfig:
@@ -147,6 +153,7 @@ class RewardConfig:
             crash_penalty=_number(config, "crash_penalty", d["crash_penalty"], sign=-1),
             offroad_penalty=_number(config, "offroad_penalty", d["offroad_penalty"], sign=-1),
             arrival_reward=_number(config, "arrival_reward", d["arrival_reward"], sign=1),
+            shield_penalty=_number(config, "shield_penalty", d["shield_penalty"], sign=-1),
         )
 
 
@@ -156,7 +163,7 @@ class RewardTerms:
 
     Attributes
     ----------
-    speed, lane, comfort, crash, offroad, arrival : float
+    speed, lane, comfort, crash, offroad, arrival, shield : float
         The terms; their sum is the step's reward.
     """
 
@@ -166,16 +173,17 @@ class RewardTerms:
     crash: float = 0.0
     offroad: float = 0.0
     arrival: float = 0.0
+    shield: float = 0.0
 
     @property
     def total(self) -> float:
         """Sum of the terms."""
-        return self.speed + self.lane + self.comfort + self.crash + self.offroad + self.arrival
+        return self.speed + self.lane + self.comfort + self.crash + self.offroad + self.arrival + self.shield
 
     def as_dict(self) -> dict[str, float]:
         """Return the terms by name."""
         return {"speed": self.speed, "lane": self.lane, "comfort": self.comfort, "crash": self.crash,
-                "offroad": self.offroad, "arrival": self.arrival}
+                "offroad": self.offroad, "arrival": self.arrival, "shield": self.shield}
 
 
 def speed_score(v_lon: NDArray[np.float64] | float, v_lo: float, v_hi: float) -> NDArray[np.float64]:
@@ -231,7 +239,8 @@ def lane_frame(road: Any, xy: NDArray[np.float64], theta: NDArray[np.float64]
 
 
 def step_reward(cfg: RewardConfig, road: Any, executed: NDArray[np.float64], *, crashed: bool, offroad: bool,
-                arrived: bool, previous_acceleration: float | None) -> tuple[RewardTerms, float]:
+                arrived: bool, previous_acceleration: float | None, shielded: bool = False
+                ) -> tuple[RewardTerms, float]:
     """Compute the reward of one step from the frames it drove.
 
     Parameters
@@ -244,6 +253,8 @@ def step_reward(cfg: RewardConfig, road: Any, executed: NDArray[np.float64], *, 
         ``[t, x, y, theta, v]`` before the first frame, then after each frame ([s], [m], [m], [rad], [m/s]).
     crashed, offroad, arrived : bool
         How the step ended.
+    shielded : bool
+        Whether the safety shield replaced the step's action.
     previous_acceleration : float or None
         Longitudinal acceleration of the last frame of the previous step [m/s²] (None after a reset).
 
@@ -255,8 +266,9 @@ def step_reward(cfg: RewardConfig, road: Any, executed: NDArray[np.float64], *, 
         Acceleration of this step's last frame [m/s²], for the next call.
     """
     t, xy, theta, v = executed[:, 0], executed[:, 1:3], executed[:, 3], executed[:, 4]
+    shield = cfg.shield_penalty if shielded else 0.0
     if len(t) < 2:
-        return RewardTerms(), previous_acceleration or 0.0
+        return RewardTerms(shield=shield), previous_acceleration or 0.0
     dt = np.diff(t)
     lateral, half, err = lane_frame(road, xy[1:], theta[1:])
     v_lon = v[1:] * np.cos(err)
@@ -271,5 +283,6 @@ def step_reward(cfg: RewardConfig, road: Any, executed: NDArray[np.float64], *, 
         crash=cfg.crash_penalty if crashed else 0.0,
         offroad=cfg.offroad_penalty if offroad and not crashed else 0.0,
         arrival=cfg.arrival_reward if arrived and not (crashed or offroad) else 0.0,
+        shield=shield,
     )
     return terms, float(accel[-1])

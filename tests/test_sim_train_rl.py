@@ -87,9 +87,9 @@ def test_tiny_training_run_writes_every_output(tmp_path: Path) -> None:
     assert script.main(["--algo", "dqn", "--timesteps", "40", "--eval-episodes", "1", "--out", str(out),
                         "--speed-changes", "0"]) == 0
     for name in ("config.json", "curve.csv", "curve.png", "episodes.csv", "table.csv", "table.md", "report.json",
-                 "models/dqn_primitive_seed0.zip", "models/dqn_meta_seed0.zip"):
+                 "models/dqn_primitive_seed0.zip", "models/dqn_shielded_seed0.zip", "models/dqn_meta_seed0.zip"):
         assert (out / name).is_file(), name
     table = list(csv.DictReader((out / "table.csv").open()))
-    assert [r["env"] for r in table] == ["primitive", "meta"]
+    assert [r["env"] for r in table] == ["primitive", "shielded", "meta"]
     report = json.loads((out / "report.json").read_text())
     assert all(0.0 <= r["collision_rate"] <= 1.0 for r in report["table"])
