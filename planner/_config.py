@@ -71,7 +71,8 @@ class PlannerConfig:
     max_lat_acc: float = 5.0  # [m/s^2] |v dθ/dt| limit (hard)
     comfort_lat_acc: float = 2.5  # [m/s^2] lateral acceleration used for the curve speed profile
     comfort_decel: float = 2.0  # [m/s^2] deceleration used to anticipate slow-downs along the road
-    emergency_decel: float = 6.0  # [m/s^2] strongest braking of the vehicle model (fallback plans)
+    emergency_decel: float = 6.0  # [m/s^2] strongest braking of checked fallback plans (IDMVehicle.ACC_MAX)
+    max_brake: float = 9.0  # [m/s^2] braking limit of the vehicle (sim TrackingController.max_brake): last resort
     max_accel: float = 6.0  # [m/s^2] strongest acceleration of the vehicle model (hard, every plan sample)
     target_speed: float = 30.0  # [m/s] desired speed (capped by lane speed limits if below)
     respect_speed_limit: bool = True  # cap target speed at the lane speed limit
@@ -171,7 +172,7 @@ class PlannerConfig:
             _check_range(name, getattr(self, name), ilow, ihigh, integer=True)
         positive: dict[str, float] = {"horizon_s": 60.0, "replan_period_s": 60.0, "dt": 1.0, "max_curvature": 10.0,
                     "max_lat_acc": 50.0, "comfort_lat_acc": 50.0, "comfort_decel": 20.0,
-                    "emergency_decel": 20.0, "max_accel": 20.0, "rss_ego_brake": 20.0,
+                    "emergency_decel": 20.0, "max_brake": 20.0, "max_accel": 20.0, "rss_ego_brake": 20.0,
                     "rss_other_brake": 50.0, "rss_follower_brake": 50.0, "target_speed": 100.0, "ttc_margin_s": 60.0,
                     "perception_range": 10000.0, "junction_accel": 20.0,
                     "junction_stop_decel": 20.0, "min_edge_s": 60.0, "max_edge_s": 60.0,
@@ -199,6 +200,10 @@ class PlannerConfig:
             raise ParameterError(
                 "The 'rss_ego_brake' parameter of PlannerConfig must not exceed emergency_decel "
                 f"({self.emergency_decel}), the strongest braking of the fallback. Got {self.rss_ego_brake!r} instead.")
+        if self.max_brake < self.emergency_decel:
+            raise ParameterError(
+                "The 'max_brake' parameter of PlannerConfig must be at least emergency_decel "
+                f"({self.emergency_decel}): it is the vehicle's braking limit. Got {self.max_brake!r} instead.")
         if self.min_edge_s > self.max_edge_s:
             raise ParameterError(
                 "The 'min_edge_s' parameter of PlannerConfig must not exceed max_edge_s "

@@ -26,7 +26,8 @@ field                       default    meaning
 ``rss_other_brake``         6.0 m/s²   b_f,max of every other vehicle: highway-env's ``IDMVehicle.ACC_MAX``
 ``rss_follower_response_s`` 0.5 s      ρ of a new follower (IDM reacts once the ego is on its lane)
 ``rss_follower_brake``      4.0 m/s²   b_r,min of a new follower (IDM brakes between 5 and 6 m/s² when close)
-``emergency_decel``         6.0 m/s²   b_f,max of the ego towards its followers, and the fallback's braking
+``emergency_decel``         6.0 m/s²   b_f,max of the ego towards its followers, and the checked fallbacks' braking
+``max_brake``               9.0 m/s²   the vehicle's braking limit: the last resort when no checked plan passes
 ``rss_min_gap``             1.0 m      d_0
 ``rss_follower_exit_s``     1.5 s      a follower already too close at the decision must be safe again within
                                        this time (its deficit at the decision is tolerated, fading linearly)
@@ -34,8 +35,12 @@ field                       default    meaning
 
 A leader that is already too close at the decision (a cut-in) gets no tolerance: the proper response is to
 brake, and when no plan passes, the fallback is the gentlest in-lane braking (``comfort_decel`` ..
-``emergency_decel``) that passes, else ``emergency_decel``: the strongest braking of the vehicle model
-(highway-env's ``IDMVehicle.ACC_MAX``, 6 m/s², the limit every plan keeps, with ``max_accel``). A follower that is
+``emergency_decel``, 6 m/s², highway-env's ``IDMVehicle.ACC_MAX``) that passes, else braking at ``emergency_decel``
+unchecked, or at ``max_brake`` (9 m/s², the braking limit of the vehicle: tyre–road friction μ ≈ 0.9, the dynamic
+controller's ``TrackingController.max_brake``) where only that avoids a predicted box overlap: highway-env spawns
+the ego behind cars that already brake at 6 m/s², where no 6 m/s² plan avoids the crash; elsewhere braking harder
+than IDM followers can (6 m/s²) only endangers them. Every other plan keeps ``-emergency_decel ≤ dv/dt ≤
+max_accel``. A follower that is
 already too close (the ego straddles its lane, or it closes in fast from behind) must instead be left: braking
 in front of it makes it worse.
 

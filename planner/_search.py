@@ -22,7 +22,9 @@ found. The plan returned is that leaf's sequence; the closed loop executes ``rep
 
 Safety. Edges that collide with a predicted road user (inflated boxes), leave the road, or exceed the
 curvature or lateral-acceleration limits are discarded. When no first edge survives, the plan is an
-emergency stop in lane (``emergency_decel``, lane centre). When no sequence reaches the horizon and the
+stop in lane (the gentlest braking from ``comfort_decel`` to ``emergency_decel`` that passes the checks, else
+:func:`emergency_plan`: ``emergency_decel``, or ``max_brake``, the vehicle's braking limit, where only that
+avoids a predicted box overlap; lane centre). When no sequence reaches the horizon and the
 best short one, continued by a hard stop (``emergency_decel``, straight on), fails the collision check,
 the plan is the gentlest in-lane braking (``comfort_decel`` .. ``emergency_decel``) that passes it:
 without this the ego kept executing 1 s plans that did not brake while closing on a slow leader with the
@@ -419,6 +421,24 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     return None
 
 
+def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
+    """In-lane braking when no plan passes the checks: ``emergency_decel``, or ``max_brake`` where only it helps.
+
+    ``max_brake`` (the vehicle's limit) is used only when braking at ``emergency_decel`` runs into a predicted
+    road user's box and braking at ``max_brake`` does not (the RSS distance is already lost, typically a spawn
+    behind a car that brakes at 6 m/s² itself). Otherwise harder braking helps nobody, and the followers
+    (highway-env's IDM brakes at most 6 m/s²) would be put at risk by it.
+    """
+    soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    if cfg.max_brake <= cfg.emergency_decel:
+        return soft
+    boxes_only = replace(ctx, rss=None)
+    if not _plan_collides(boxes_only, cfg, soft):
+        return soft
+    hard = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    return hard if not _plan_collides(boxes_only, cfg, hard) else soft
+
+
 class PrimitivePlanner:
     """Plan with a motion-primitive library by beam search (see the module docstring).
 
@@ -525,10 +545,9 @@ class PrimitivePlanner:
         if traj is None:  # no edge passes: the gentlest in-lane braking that passes the checks
             traj = self._braking_plan(ctx)
             info.braking = traj is not None
-        if traj is None:  # nothing passes: the strongest braking the vehicle allows, in lane
+        if traj is None:  # nothing passes the checks: emergency braking in lane
             info.emergency = True
-            traj = lane_following_plan(state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s,
-                                       dt=cfg.dt)
+            traj = emergency_plan(ctx, cfg)
         self.info = info
         self._last_plan = traj
         self._last_time = state.time

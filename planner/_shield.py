@@ -10,7 +10,8 @@ A proposed trajectory ``(n, 5)`` passes when it *and a continuation* pass: after
 able to stop, so it is extended to the planner's horizon by an ``emergency_decel`` stop straight along its end
 heading (the same test the search applies to a plan it cannot verify to the horizon). A trajectory that fails
 is replaced by the gentlest in-lane braking plan (``comfort_decel`` .. ``emergency_decel``) that passes, else
-by the strongest in-lane braking the vehicle model allows: the planner's own fallback. Braking in lane is
+by the planner's own emergency braking (:func:`planner._search.emergency_plan`: ``emergency_decel``, or the
+vehicle's limit ``max_brake`` where only that avoids a predicted box overlap). Braking in lane is
 always allowed by RSS (the followers keep their own distance), so the replacement is the responsible action
 even where it cannot be verified.
 
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner._config import PlannerConfig
-from planner._search import _plan_collides, _with_hard_stop, braking_plan, build_context, lane_following_plan
+from planner._search import _plan_collides, _with_hard_stop, braking_plan, build_context, emergency_plan
 from planner._world import WorldState
 
 __all__ = ["SafetyShield", "ShieldDecision"]
@@ -71,7 +72,7 @@ class SafetyShield:
     ----------
     config : PlannerConfig, optional
         The checks' parameters: ``dt``, ``horizon_s``, the margins, ``prediction``, ``rss`` and the RSS bounds,
-        ``comfort_decel`` and ``emergency_decel``.
+        ``comfort_decel``, ``emergency_decel`` and ``max_brake``.
 
     Examples
     --------
@@ -100,6 +101,4 @@ class SafetyShield:
         brake = braking_plan(ctx, cfg)
         if brake is not None:
             return ShieldDecision(plan=brake, intervened=True)
-        return ShieldDecision(plan=lane_following_plan(state, ctx.path, decel=cfg.emergency_decel,
-                                                       horizon_s=cfg.horizon_s, dt=cfg.dt),
-                              intervened=True, emergency=True)
+        return ShieldDecision(plan=emergency_plan(ctx, cfg), intervened=True, emergency=True)

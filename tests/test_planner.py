@@ -265,7 +265,9 @@ def test_emergency_plan_when_boxed_in(library):
     assert planner.info.emergency
     cfg = planner.config
     v = traj[:, 4]
-    np.testing.assert_allclose(v, np.maximum(25.0 - cfg.emergency_decel * traj[:, 0], 0.0), atol=1e-9)
+    decel = -float(np.diff(v)[0] / np.diff(traj[:, 0])[0])
+    assert decel in (pytest.approx(cfg.emergency_decel), pytest.approx(cfg.max_brake))
+    np.testing.assert_allclose(v, np.maximum(25.0 - decel * traj[:, 0], 0.0), atol=1e-9)
     np.testing.assert_allclose(traj[:, 2], 4.0, atol=1e-6)  # stays on the lane centre
     np.testing.assert_allclose(traj[:, 3], 0.0, atol=1e-6)
 

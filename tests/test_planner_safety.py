@@ -197,9 +197,12 @@ def test_every_returned_plan_passes_the_rss_check(base_state, library, params):
     if not planner.info.emergency:  # search and braking plans are checked; the last resort is the hardest braking
         assert _passes_rss(state, plan, cfg)
     else:
-        np.testing.assert_allclose(plan[:, 4], np.maximum(v - cfg.emergency_decel * plan[:, 0], 0.0), atol=1e-9)
+        decel = -float((plan[1, 4] - plan[0, 4]) / (plan[1, 0] - plan[0, 0])) if v > 0 else cfg.emergency_decel
+        assert decel == pytest.approx(cfg.emergency_decel) or decel == pytest.approx(cfg.max_brake)
+        np.testing.assert_allclose(plan[:, 4], np.maximum(v - decel * plan[:, 0], 0.0), atol=1e-9)
     acc = np.diff(plan[:, 4]) / np.diff(plan[:, 0])
-    assert np.all(acc <= cfg.max_accel + 1e-6) and np.all(acc >= -cfg.emergency_decel - 1e-6)
+    limit = cfg.max_brake if planner.info.emergency else cfg.emergency_decel
+    assert np.all(acc <= cfg.max_accel + 1e-6) and np.all(acc >= -limit - 1e-6)
 
 
 def test_oncoming_traffic_in_the_overtaking_lane(library):
@@ -223,3 +226,23 @@ def test_oncoming_traffic_in_the_overtaking_lane(library):
     loose = PrimitivePlanner(library, cfg.with_overrides({"rss": False})).plan(state)
     assert not _passes_rss(state, loose, cfg)
     env.close()
+
+
+def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
+    """highway-fast-v0 @2.5 seeds 15/16/30: the ego starts at 25 m/s 8.5 m behind a 22 m/s car that already brakes
+    at 6 m/s² (IDM's limit). No checked plan passes; braking at 6 m/s² still hits it, so the fallback brakes at
+    the vehicle's limit (max_brake) and stays clear of the predicted car."""
+    x = float(base_state.ego[0])
+    front = _car(x + 8.5, 1, 22.0, target_speed=0.0)  # IDM towards 0 m/s: clipped at -ACC_MAX = -6 m/s²
+    side = [_car(x + 1.0, 0, 25.0), _car(x + 1.0, 2, 25.0)]
+    state = _scene(base_state, (x, 4.0, 0.0, 25.0), [front, *side])
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert planner.info.emergency
+    assert float(plan[0, 4] - plan[1, 4]) / cfg.dt == pytest.approx(cfg.max_brake)
+    ctx = dataclasses.replace(build_context(state, cfg, cfg.horizon_s + cfg.dt), rss=None)
+    assert not _plan_collides(ctx, cfg, plan), "the hardest braking still hits the predicted leader"
+    soft = cfg.with_overrides({"max_brake": cfg.emergency_decel})
+    soft_plan = PrimitivePlanner(library, soft).plan(state)
+    assert _plan_collides(ctx, soft, soft_plan), "the scene does not need the vehicle's braking limit"
