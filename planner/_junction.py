@@ -19,7 +19,8 @@ Rule, evaluated at each decision while the ego's front is before the junction en
    and after.
 4. Otherwise the gate is closed: the reference speed is capped so that the ego stops with
    ``comfort_decel`` at the stop line, and edges whose front passes it are discarded — unless the ego can
-   no longer stop before the line with ``emergency_decel`` (then it is committed and drives on).
+   no longer stop with ``emergency_decel`` before its front reaches the junction entry (then it is committed and
+   drives on).
 
 The planner (:func:`planner._search.build_context`) adds a second condition before the line: the go
 profile must also pass the search's own collision check over the planning horizon.
@@ -165,7 +166,9 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     if s_ego + half_len > s_entry or s_exit <= s_entry:  # inside (or past): committed
         return JunctionGate(s_entry, s_exit, True, s_stop)
     v0 = max(float(state.ego[3]), 0.0)
-    if s_stop - s_ego < v0 * v0 / (2.0 * emergency_decel):  # cannot stop any more: committed
+    # committed once the ego cannot stop before its front reaches the entry (the stop line s_stop keeps 0.5 m
+    # in hand: an ego creeping up to the line is not committed by it)
+    if s_entry - half_len - s_ego < v0 * v0 / (2.0 * emergency_decel):
         return JunctionGate(s_entry, s_exit, True, s_stop)
     t, s, _ = _go_profile(path, s_ego, v0, s_exit + half_len + 1.0, accel, dt, t_max)
     xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])

@@ -191,6 +191,16 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
             # waiting rather than creeping into the junction
             ctx.gate = gate = replace(gate, is_open=False)
+        elif path.s_ego + 0.5 * state.ego_length > gate.s_entry:
+            # inside the junction: standing in it is the worst outcome (crossing traffic does not yield to the
+            # ego and traffic behind it on other lanes does not see it), so clear it unless the go plan runs
+            # into a road user ahead of or beside the ego; those behind are left to brake for it
+            heading = float(state.ego[2])
+            rel = prediction.xy[:, 0] - state.ego[None, :2]
+            behind = rel @ np.array([math.cos(heading), math.sin(heading)]) < 0.0
+            clear = replace(ctx, exempt_follower=exempt | behind, rss=None)
+            if not _plan_collides(clear, config, go):
+                ctx.go_plan = go
     elif gate is None and _curvy(path, config.curvy_radius):
         # tight curves ahead (roundabouts, turns): the library's turn primitives were learned at low speed
         # and slow the ego down well below the curve speed; following the centre line at the reference speed
@@ -412,9 +422,19 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
 def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     """Gentlest in-lane braking plan (comfort to emergency deceleration) that passes the collision check.
 
-    None where no braking plan passes.
+    Before a closed junction gate (``ctx.stop_s`` finite) only decelerations that stop the ego's centre by
+    ``stop_s`` are tried, the smallest of them first: a gentler one would carry the ego past the stop line into
+    the junction, where it is committed and ends up standing in the crossing traffic (intersection-v0 seeds 23,
+    25, 44 before this rule). None where no braking plan passes.
     """
-    for decel in np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5).tolist():  # [m/s^2]
+    decels = np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5)  # [m/s^2]
+    if math.isfinite(ctx.stop_s):
+        v0 = max(float(ctx.state.ego[3]), 0.0)
+        room = ctx.stop_s - ctx.path.s_ego  # [m] the ego's centre may advance this far
+        need = v0 * v0 / (2.0 * room) if room > 1e-3 else math.inf
+        if need <= cfg.emergency_decel:
+            decels = np.concatenate([[need] if need > cfg.comfort_decel else [], decels[decels > need]])
+    for decel in decels.tolist():
         plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
         if not _plan_collides(ctx, cfg, plan):
             return plan

@@ -176,3 +176,16 @@ def test_open_gate_on_an_empty_junction_goes_at_once(toy):
     assert d >= d_go - 1.0 - 1e-9
     assert d > 10.0  # from 0.5 m/s it actually moves off (2.5 m/s² for 4 s, capped by the turn speed)
     env.close()
+
+
+@pytest.mark.parametrize("seed", [23, 25])
+def test_committed_ego_clears_the_junction(seed):
+    """intersection-v0 seeds 23 and 25 (seeds of the closed-loop benchmark): the ego used to brake past the stop
+    line into the junction (the braking fallback ignored the line), then stop inside it when its go plan failed
+    against road users behind it, and be rear-ended by a car from its own entry that does not see it. Now it
+    stops before the line, and once inside it drives on."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(seed)
+    assert not result.metrics["crashed"], result.metrics
