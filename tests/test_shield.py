@@ -7,13 +7,14 @@ crash behind the shield, and pays ``shield_penalty`` for each veto.
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 import pytest
+from conftest import car as _car
+from conftest import scene as _scene
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -22,34 +23,8 @@ from mplib.errors import ParameterError
 from planner import PlannerConfig, SafetyShield, WorldState
 from planner._search import _plan_collides, _with_hard_stop, build_context
 from planner._shield import resample
-from planner._world import OtherVehicle
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
-
-IDM = (6.0, 3.0, -5.0, 10.0, 1.5, 4.0)
-
-
-@pytest.fixture(scope="module")
-def base_state():
-    env = gym.make("highway-fast-v0")
-    env.reset(seed=0)
-    state = WorldState.from_env(env)
-    yield state
-    env.close()
-
-
-def _car(x: float, lane: int, v: float, target_speed: float | None = None) -> OtherVehicle:
-    index = ("0", "1", lane)
-    return OtherVehicle(state=np.array([x, 4.0 * lane, 0.0, v]), length=5.0, width=2.0, lane_index=index,
-                        target_lane_index=index, route=None, target_speed=v if target_speed is None else target_speed,
-                        idm=IDM)
-
-
-def _scene(base: WorldState, ego: tuple[float, float, float, float], others: list[OtherVehicle]) -> WorldState:
-    lane = base.road.network.get_closest_lane_index(np.array(ego[:2]), ego[2])
-    return dataclasses.replace(base, ego=np.array(ego, dtype=np.float64), others=others,
-                               ego_lane_index=(str(lane[0]), str(lane[1]), int(lane[2])), route=None)
-
 
 def _straight(ego: tuple[float, float, float, float], accel: float, seconds: float = 1.0, dy: float = 0.0
               ) -> np.ndarray:
