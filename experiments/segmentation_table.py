@@ -20,8 +20,9 @@ tracks (:func:`mplib.split_tracks`) and scores each library on the held-out rest
 segment's own start, goal and duration; Eq. 19-20 deviations against the shape-free point attractor).
 
 Methods compared (:data:`METHODS`): Probs with the default model (fixed shapes, AR(1) residuals), Probs with
-shape families (Lioutikov et al. 2017), Probs with mplib 0.2's i.i.d. fixed-shape model, EM-GMM, and PELT on
-[Δθ, v] with its penalty chosen by BIC on the training split (:class:`mplib.PELTSegmenter`). The held-out part
+AR(2) residual noise estimated from the data (``residual_corr="auto"``), Probs with shape families (Lioutikov
+et al. 2017), Probs with mplib 0.2's i.i.d. fixed-shape model, EM-GMM, and PELT on [Δθ, v] with its penalty
+chosen by BIC on the training split (:class:`mplib.PELTSegmenter`). The held-out part
 also gives Table 1 on the held-out tracks (the comma minute moved there), and the lane-change integrity on US-101:
 lane changes found from positions (lateral move across the road ≥ 2.5 m), the share whose 10-90 % core lies in one
 segment. The sweeps give n2 against p_c, the proposals, and the library size M by held-out likelihood and BIC.
@@ -78,6 +79,7 @@ LANE_PIVOT_M = 0.5  # [m] hysteresis of the turning points of the lateral offset
 #: The compared methods: key -> (label, SegmenterConfig overrides or None for the baselines).
 METHODS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "probs": ("Probs", {}),
+    "probs_auto": ("Probs, AR(2) noise estimated (residual_corr='auto')", {"residual_corr": "auto"}),
     "probs_family": ("Probs, shape families (Lioutikov 2017)", {"likelihood": "family"}),
     "probs_iid": ("Probs, fixed shapes, i.i.d. residuals (mplib 0.2)", {"likelihood": "fixed",
                                                                           "residual_corr": 0.0}),
@@ -534,7 +536,8 @@ def generalisation(tracks: Sequence[Track], test_fraction: float, n_primitives: 
                        "met": bool(probs.get("d_pos_ratio", math.inf) <= 0.45)}}
 
 
-METHOD_LABELS = {"probs": "Probs", "probs_family": METHODS["probs_family"][0], "probs_iid": METHODS["probs_iid"][0],
+METHOD_LABELS = {"probs": "Probs", "probs_auto": METHODS["probs_auto"][0], "probs_family": METHODS["probs_family"][0],
+                 "probs_iid": METHODS["probs_iid"][0],
                  "emgmm": "EM-GMM (MAP segmentation under its library)",
                  "emgmm_own_cuts": "EM-GMM (its own label-change cuts)", "pelt": METHODS["pelt"][0]}
 
@@ -740,6 +743,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         pcs = {f"p_c = {pc:g}": {"p_c": pc, "anneal_start": min(0.05, pc)} for pc in PC_VALUES}
         pcs.update({f"i.i.d. residuals, p_c = {pc:g}": {"p_c": pc, "anneal_start": min(0.05, pc),
                                                         "residual_corr": 0.0} for pc in (0.5, 0.01)})
+        pcs.update({f"AR(2) noise estimated, p_c = {pc:g}": {"p_c": pc, "anneal_start": min(0.05, pc),
+                                                             "residual_corr": "auto"} for pc in (0.5, 0.1)})
         sweeps["p_c"] = sweep(tracks, args.test_fraction, args.primitives, args.seed, pcs)
         log("proposals")
         sweeps["proposals"] = sweep(tracks, args.test_fraction, args.primitives, args.seed, {
@@ -756,7 +761,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         text = "\n".join([
             sweep_markdown("n2 against p_c", sweeps["p_c"],
                            "Probs (default model) learned on the training split with each p_c; below 0.5 each "
-                           "active cut costs log(p_c / (1 − p_c)) nats. The i.i.d. rows are the mplib 0.2 model."),
+                           "active cut costs log(p_c / (1 − p_c)) nats. The i.i.d. rows are the mplib 0.2 model; the "
+                           "AR(2) rows estimate the noise (residual_corr='auto')."),
             sweep_markdown("Proposals that escape the pieces optimum", sweeps["proposals"],
                            "Restarts are compared by their log-likelihood at the target p_c."),
             sweep_markdown("Library size M", sweeps["M"],

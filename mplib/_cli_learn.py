@@ -104,7 +104,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
 
             lib, seg = learn(tracks, method=args.method, n_primitives=args.primitives, seed=args.seed,
                              p_c=args.p_c, max_span=args.max_span, likelihood=args.likelihood,
-                             progress=not args.quiet and not args.json and sys.stderr.isatty(), provenance=prov)
+                             noise=args.noise, provenance=prov,
+                             progress=not args.quiet and not args.json and sys.stderr.isatty())
             seconds = time.perf_counter() - started
             n_tracks, n_states = len(tracks), int(sum(t.n for t in tracks))
     except ParameterError as exc:
@@ -276,6 +277,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="segment likelihood of probs: one shape per primitive (fixed) or a Gaussian over its "
                         "DMP weights, marginalised (family, Lioutikov et al. 2017; about 3x slower) "
                         "[default: fixed]")
+    p.add_argument("--noise", choices=("ar1", "auto", "iid"), default=None,
+                   help="residual noise of probs: AR(1) with lag-one correlations 0.9 (heading) and 0.99 (speed); "
+                        "auto: AR(2) roots estimated from the data (longer segments, 2-3x slower); iid: white "
+                        "[default: ar1]")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int_arg(1), default=None, metavar="N",
                        help="learn on a local Dask cluster of N worker processes; each LOG file (local path or "

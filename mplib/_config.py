@@ -41,15 +41,40 @@ def _is_real(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _check_corr(name: str, value: object) -> tuple[float, float]:
-    """Check a lag-one correlation, or a pair (Δθ, Δv) of them, each in [0, 0.99]; return a pair."""
-    pair = (value, value) if _is_real(value) else value
-    ok = isinstance(pair, (tuple, list)) and len(pair) == 2 and all(
-        _is_real(v) and 0.0 <= float(v) <= 0.99 for v in pair)
-    if not ok:
-        raise ParameterError(f"The 'residual_corr' parameter of {name} must be a float in [0, 0.99] or a pair "
-                             f"(Δθ, Δv) of them. Got {value!r} instead.")
-    return float(pair[0]), float(pair[1])  # type: ignore[index]
+#: Largest AR root of the residual model: closer to 1 the noise is barely stationary and long segments
+#: lose their evidence.
+MAX_AR_ROOT = 0.99
+
+Roots = tuple[tuple[float, float], tuple[float, float]]
+
+#: Noise model EM starts from when ``residual_corr="auto"`` (mplib 0.3's AR(1) default).
+AUTO_NOISE_START: Roots = ((0.9, 0.0), (0.99, 0.0))
+
+
+def _check_corr(name: str, value: object) -> Roots:
+    """Check the residual noise model; return its AR(2) roots ((r1, r2) for Δθ, (r1, r2) for Δv), r1 >= r2.
+
+    Accepted: one lag-one correlation φ (AR(1) in both dimensions), a pair (φ_Δθ, φ_Δv) of them, or a pair
+    of root pairs ((r1, r2), (r1, r2)) (AR(2)); every value in [0, 0.99]. φ is the AR(2) with roots (φ, 0).
+    """
+    def ok_real(v: object) -> bool:
+        return _is_real(v) and 0.0 <= float(v) <= MAX_AR_ROOT  # type: ignore[arg-type]
+
+    dims = (value, value) if _is_real(value) else value
+    out: list[tuple[float, float]] = []
+    if isinstance(dims, (tuple, list)) and len(dims) == 2:
+        for dim in dims:
+            if ok_real(dim):
+                out.append((float(dim), 0.0))
+            elif isinstance(dim, (tuple, list)) and len(dim) == 2 and all(ok_real(v) for v in dim):
+                hi, lo = sorted((float(dim[0]), float(dim[1])), reverse=True)
+                out.append((hi, lo))
+    if len(out) != 2:
+        auto = "'auto', " if name == "SegmenterConfig" else ""
+        raise ParameterError(f"The 'residual_corr' parameter of {name} must be {auto}a float in [0, 0.99], a "
+                             "pair (Δθ, Δv) of them (AR(1)), or a pair of AR(2) root pairs ((r1, r2), (r1, r2)) "
+                             f"in [0, 0.99]. Got {value!r} instead.")
+    return out[0], out[1]
 
 
 @dataclass(frozen=True)
@@ -70,9 +95,10 @@ class SegmentationParams:
         :mod:`mplib._kernel`.
     likelihood : {"family", "fixed"}
         Segment likelihood p(s|φ_m) of the library's primitives (see :data:`LIKELIHOODS`).
-    residual_corr : float
-        Lag-one correlations (Δθ, Δv), each in [0, 0.99], of the AR(1) sample noise around a primitive
-        (0: i.i.d.); a single float is used for both.
+    residual_corr : ((float, float), (float, float))
+        Roots (r1, r2) of the AR(2) sample noise around a primitive, for Δθ and for Δv, each in [0, 0.99]
+        (r2 = 0: AR(1) with lag-one correlation r1; both 0: i.i.d.). Also accepts the forms of
+        :class:`SegmenterConfig`.
     """
 
     p_c: float = 0.5
@@ -80,7 +106,7 @@ class SegmentationParams:
     cuts: CutConfig = field(default_factory=CutConfig)
     speed_ref: tuple[float, float] = (10.0, 5.0)  # [m/s], [m/s]
     likelihood: Literal["family", "fixed"] = "fixed"
-    residual_corr: tuple[float, float] = (0.0, 0.0)  # [-] (Δθ, Δv)
+    residual_corr: Roots = ((0.0, 0.0), (0.0, 0.0))  # [-] AR(2) roots, (Δθ, Δv)
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -109,7 +135,7 @@ class SegmentationParams:
         """Return a JSON-able dictionary (the ``"segmentation"`` entry of a library file)."""
         return {"p_c": self.p_c, "max_span": self.max_span, "cuts": dataclasses.asdict(self.cuts),
                 "speed_ref": list(self.speed_ref), "likelihood": self.likelihood,
-                "residual_corr": list(self.residual_corr)}
+                "residual_corr": [list(r) for r in self.residual_corr]}
 
     @classmethod
     def from_dict(cls, data: Any) -> SegmentationParams:
@@ -150,12 +176,19 @@ class SegmenterConfig:
         Segment likelihood p(s|φ_m): ``"family"`` marginalises a Gaussian over each primitive's DMP weights
         (mean plus ``n_factors`` factor directions, Lioutikov et al. 2017), ``"fixed"`` is one shape per
         primitive with i.i.d. residuals.
-    residual_corr : float or (float, float)
-        Lag-one correlation φ in [0, 0.99] of the AR(1) sample noise around a primitive, for both dimensions
-        or (Δθ, Δv); 0 is the i.i.d. noise of mplib <= 0.2. Real residuals are smooth, and i.i.d. noise
-        overstates the evidence of a smooth misfit by about (1 + φ)/(1 − φ), which makes long segments look
-        worse than they are. The default (0.9, 0.99) raises the held-out log-likelihood of the bundled logs
-        from 3.65 to 5.22 nats per sample.
+    residual_corr : "auto", float, (float, float) or ((float, float), (float, float))
+        Sample noise around a primitive: stationary AR(2) with roots (r1, r2) for Δθ and for Δv, each in
+        [0, 0.99]; a float φ, or a pair (φ_Δθ, φ_Δv), is the AR(1) with lag-one correlation φ (roots
+        (φ, 0)); 0 is the i.i.d. noise of mplib <= 0.2. Real residuals are smooth, and noise that is too
+        white overstates the evidence of a smooth misfit, which makes long segments look worse than they
+        are. The default AR(1) (0.9, 0.99) raises the held-out log-likelihood of the bundled logs from 3.65
+        (i.i.d.) to 5.22 nats per sample. ``"auto"`` estimates the roots: EM runs under the default, then up
+        to 8 rounds of a conditional-maximisation step (the root pair of highest profile likelihood of the
+        MAP segments' residuals, per dimension, on a grid of 91 pairs: :func:`mplib._kernel.best_noise`),
+        each followed by EM; the library stores the roots found. On white-noise synthetic data it finds
+        nearly white noise; on the bundled logs it runs to the grid's smoothest model (0.99, 0.99), with a
+        held-out log-likelihood of 7.2 nats per sample and far fewer cuts, but the longer segments are
+        reconstructed worse by the primitives' mean shapes (README, Segmentation), so it is not the default.
     n_factors : int
         Rank r of the weight covariance :math:`\Sigma_m = L_m L_m^\top` of the ``"family"`` likelihood, in
         [1, 4] (ignored by ``"fixed"``).
@@ -194,7 +227,7 @@ class SegmenterConfig:
     p_c: float = 0.5
     max_span: int = 8
     likelihood: Literal["family", "fixed"] = "fixed"
-    residual_corr: float | tuple[float, float] = (0.9, 0.99)  # [-] (Δθ, Δv), see the issue-10 notes
+    residual_corr: Literal["auto"] | float | tuple[float, float] | Roots = (0.9, 0.99)  # [-] see the docstring
     n_factors: int = 1
     proposal: Literal["coarsen", "anneal", "none"] = "coarsen"
     anneal_start: float = 0.05
@@ -227,7 +260,8 @@ class SegmenterConfig:
         if self.likelihood not in LIKELIHOODS:
             raise ParameterError(f"The 'likelihood' parameter of {name} must be one of {list(LIKELIHOODS)}. "
                                  f"Got {self.likelihood!r} instead.")
-        object.__setattr__(self, "residual_corr", _check_corr(name, self.residual_corr))
+        if self.residual_corr != "auto":
+            object.__setattr__(self, "residual_corr", _check_corr(name, self.residual_corr))
         if not isinstance(self.n_factors, int) or isinstance(self.n_factors, bool) or not 1 <= self.n_factors <= 4:
             raise ParameterError(f"The 'n_factors' parameter of {name} must be an int in [1, 4]. "
                                  f"Got {self.n_factors!r} instead.")
@@ -254,11 +288,20 @@ class SegmenterConfig:
         """Rank r of the weight covariance: ``n_factors`` for ``"family"``, 0 for ``"fixed"``."""
         return self.n_factors if self.likelihood == "family" else 0
 
-    def params(self, speed_ref: tuple[float, float]) -> SegmentationParams:
-        """Return the :class:`SegmentationParams` that a library learned with this configuration carries."""
+    @property
+    def noise_start(self) -> Roots:
+        """The noise model EM starts from: ``residual_corr``, or :data:`AUTO_NOISE_START` for ``"auto"``."""
+        return AUTO_NOISE_START if self.residual_corr == "auto" else _check_corr("SegmenterConfig",
+                                                                                  self.residual_corr)
+
+    def params(self, speed_ref: tuple[float, float], noise: Roots | None = None) -> SegmentationParams:
+        """Return the :class:`SegmentationParams` that a library learned with this configuration carries.
+
+        ``noise`` is the estimated noise model (``residual_corr="auto"``); by default :attr:`noise_start`.
+        """
         return SegmentationParams(p_c=float(self.p_c), max_span=self.max_span, cuts=self.cuts,
                                   speed_ref=speed_ref, likelihood=self.likelihood,
-                                  residual_corr=_check_corr("SegmenterConfig", self.residual_corr))
+                                  residual_corr=noise if noise is not None else self.noise_start)
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dictionary."""

@@ -309,6 +309,7 @@ def learn_cli(args: Any) -> tuple[Any, Any, LoadReport, float]:
                                        skip_bad_rows=args.skip_bad_rows, min_duration_s=args.min_duration,
                                        n_primitives=args.primitives, seed=args.seed, p_c=args.p_c,
                                        max_span=args.max_span, likelihood=getattr(args, "likelihood", None),
+                                       noise=getattr(args, "noise", None),
                                        progress=not quiet and sys.stderr.isatty())
         seconds = time.perf_counter() - started
     return lib, seg, report, seconds

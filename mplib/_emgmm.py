@@ -84,7 +84,7 @@ class EMGMMSegmenter:
         cuts = [_label_changes(lab) for lab in labels]
         self.segmentations_: list[TrackSegmentation] = self._segmentations(tracks, cuts, labels)
         # library: each segment (a span-1 candidate) hard-assigned to its majority label
-        cand = K.candidate_statistics(tracks, cuts, 1, cfg.dmp, cfg.residual_corr)
+        cand = K.candidate_statistics(tracks, cuts, 1, cfg.dmp, cfg.noise_start)
         seg_labels = np.concatenate([s.labels for s in self.segmentations_])
         order = np.lexsort((cand.a, cand.track)).astype(np.intp)  # candidates per track in time order
         speed_ref = K.speed_reference(K.speed_moments(cand))

@@ -66,7 +66,7 @@ import scipy.linalg
 import scipy.sparse
 from numpy.typing import NDArray
 
-from mplib._config import SegmenterConfig
+from mplib._config import SegmenterConfig, _check_corr
 from mplib._dmp import DMPConfig, _phi_free, _table_key, _tables, forcing_scale
 from mplib._library import MotionPrimitiveLibrary, Primitive, describe_primitive, mean_heading_peak
 from mplib._logs import Track
@@ -100,6 +100,9 @@ __all__ = [
     "speed_reference",
     "segment_weights",
     "EStep",
+    "noise_grid",
+    "noise_statistics",
+    "best_noise",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -147,35 +150,82 @@ def _design(n: int, config: DMPConfig) -> tuple[FloatArray, FloatArray]:
     return 1.0 - p11, np.concatenate([p12[:, None], rmat], axis=1)
 
 
-def residual_correlation(n_int: int, phi: float) -> FloatArray:
+def _ar_roots(noise: float | tuple[float, float]) -> tuple[float, float]:
+    """AR(2) roots (r1, r2) of one dimension's noise: φ is the AR(1) (φ, 0)."""
+    if isinstance(noise, (int, float)):
+        return float(noise), 0.0
+    return float(noise[0]), float(noise[1])
+
+
+def ar_autocorrelation(roots: float | tuple[float, float], n: int) -> FloatArray:
+    r"""Autocorrelation ρ(0..n) of the stationary AR(2) noise with real roots (r1, r2) (φ: AR(1), ρ(k) = φ^k).
+
+    :math:`x_t = a_1 x_{t-1} + a_2 x_{t-2} + e_t` with :math:`a_1 = r_1 + r_2`, :math:`a_2 = -r_1 r_2`;
+    :math:`\rho_1 = a_1 / (1 - a_2)` and :math:`\rho_k = a_1 \rho_{k-1} + a_2 \rho_{k-2}`.
+    """
+    r1, r2 = _ar_roots(roots)
+    if r2 == 0.0:  # AR(1), as mplib 0.3 evaluated it
+        return np.asarray(r1 ** np.arange(n + 1, dtype=float))
+    a1, a2 = r1 + r2, -r1 * r2
+    rho = np.empty(n + 1)
+    rho[0] = 1.0
+    if n >= 1:
+        rho[1] = a1 / (1.0 - a2)
+    for k in range(2, n + 1):
+        rho[k] = a1 * rho[k - 1] + a2 * rho[k - 2]
+    return rho
+
+
+def residual_correlation(n_int: int, roots: float | tuple[float, float]) -> FloatArray:
     r"""Correlation C (n_int, n_int) of a segment's interior residuals relative to its start sample.
 
-    The sample noise is AR(1) with lag-one correlation φ and marginal variance σ²; every interior sample
-    is measured from the start sample, whose noise it shares: :math:`C_{ij} = \phi^{|i-j|} - \phi^i - \phi^j + 1`
-    (i, j = 1..n-2). φ = 0 gives the i.i.d. case :math:`I + 11^\top`.
+    The sample noise is stationary AR(2) (:func:`ar_autocorrelation`; a float φ is the AR(1)) with marginal
+    variance σ²; every interior sample is measured from the start sample, whose noise it shares:
+    :math:`C_{ij} = \rho_{|i-j|} - \rho_i - \rho_j + 1` (i, j = 1..n-2). Roots (0, 0) give the i.i.d. case
+    :math:`I + 11^\top`.
     """
-    i = np.arange(1, n_int + 1, dtype=float)
-    if phi == 0.0:
-        return np.asarray(np.eye(n_int) + 1.0)
-    return np.asarray(phi ** np.abs(i[:, None] - i[None, :]) - phi ** i[:, None] - phi ** i[None, :] + 1.0)
+    rho = ar_autocorrelation(roots, n_int)
+    i = np.arange(1, n_int + 1)
+    return np.asarray(rho[np.abs(i[:, None] - i[None, :])] - rho[i][:, None] - rho[i][None, :] + 1.0)
 
 
-def _ar1_filter(x: FloatArray, phi: float) -> FloatArray:
-    """Whitening filter of the stationary AR(1) correlation R (rows are samples): ``x ↦ F x`` with FᵀF = R⁻¹."""
+def _ar_filter(x: FloatArray, roots: tuple[float, float]) -> FloatArray:
+    """Whitening filter of the stationary AR(2) correlation R (rows are samples): ``x ↦ F x`` with FᵀF = R⁻¹.
+
+    Exact (not conditional on the first samples): x₀; the innovation of x₁ given x₀; then the AR(2)
+    innovations of the rest, each divided by its standard deviation.
+    """
+    r1, r2 = roots
+    a1, a2 = r1 + r2, -r1 * r2
+    rho = ar_autocorrelation(roots, 2)
     out = np.empty_like(x, dtype=float)
     out[0] = x[0]
-    out[1:] = (x[1:] - phi * x[:-1]) / math.sqrt(1.0 - phi * phi)
+    if len(x) > 1:
+        out[1] = (x[1] - rho[1] * x[0]) / math.sqrt(1.0 - rho[1] ** 2)
+    if len(x) > 2:
+        out[2:] = (x[2:] - a1 * x[1:-1] - a2 * x[:-2]) / math.sqrt(1.0 - a1 * rho[1] - a2 * rho[2])
     return out
 
 
-def _ar1_basis(n_int: int, phi: float) -> FloatArray:
-    """V = [1 − u, u] (n_int, 2) with u_i = φ^i, so that C = R + V diag(1, −1) Vᵀ (:func:`residual_correlation`)."""
-    u = phi ** np.arange(1, n_int + 1, dtype=float)
+def _ar_logdet(n: int, roots: tuple[float, float]) -> float:
+    """Log det of the stationary AR(2) correlation R of n samples (the log variances of :func:`_ar_filter`)."""
+    r1, r2 = roots
+    if r2 == 0.0:  # AR(1): (n - 1) log(1 - φ²), evaluated as in mplib 0.3 (the shipped library is reproduced)
+        return max(n - 1, 0) * math.log1p(-r1 * r1)
+    a1, a2 = r1 + r2, -r1 * r2
+    rho = ar_autocorrelation(roots, 2)
+    out = math.log1p(-rho[1] ** 2) if n > 1 else 0.0
+    return out + max(n - 2, 0) * math.log1p(-(a1 * rho[1] + a2 * rho[2]))
+
+
+def _ar_basis(n_int: int, roots: tuple[float, float]) -> FloatArray:
+    """V = [1 − u, u] (n_int, 2) with u_i = ρ_i, so that C = R + V diag(1, −1) Vᵀ (:func:`residual_correlation`)."""
+    u = ar_autocorrelation(roots, n_int)[1:]
     return np.stack([1.0 - u, u], axis=1)
 
 
 def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], max_span: int,
-                         config: DMPConfig, residual_corr: float | tuple[float, float] = 0.0) -> Candidates:
+                         config: DMPConfig, residual_corr: Any = 0.0) -> Candidates:
     """Enumerate the candidate segments of every track and compute their sufficient statistics.
 
     Parameters
@@ -188,9 +238,9 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
         Longest candidate, in initial segments.
     config : DMPConfig
         DMP representation.
-    residual_corr : float or (float, float)
-        Lag-one correlation φ in [0, 1) of the AR(1) sample noise (:func:`residual_correlation`), one for
-        both dimensions or (Δθ, Δv); the statistics are whitened by C⁻¹.
+    residual_corr : float, (float, float) or ((float, float), (float, float))
+        The AR(2) sample noise (:func:`residual_correlation`), in the forms of
+        :class:`mplib.SegmenterConfig`; the statistics are whitened by C⁻¹.
 
     Returns
     -------
@@ -231,7 +281,7 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
     bvec = np.zeros((s_count, 2, k1))
     gram = np.zeros((len(lengths), 2, k1, k1))
     logdet = np.zeros((len(lengths), 2))
-    phis = (residual_corr, residual_corr) if isinstance(residual_corr, (int, float)) else tuple(residual_corr)
+    noise = _check_corr("candidate_statistics", residual_corr)
     order = np.argsort(group, kind="stable")
     splits = np.flatnonzero(np.diff(group[order])) + 1
     for gi, members in zip(range(len(lengths)), np.split(order, splits), strict=True):
@@ -243,9 +293,9 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
         y = np.stack([theta[idx] - theta[ga[members]][:, None], speed[idx] - speed[ga[members]][:, None]],
                      axis=2)  # (G, n-2, 2)
         r = y - goal[members][:, None, :] * agoal[None, :, None]
-        for d, phi in enumerate(phis):
+        for d, roots in enumerate(noise):
             rd = r[:, :, d]  # (G, n-2)
-            if phi == 0.0:
+            if roots == (0.0, 0.0):
                 # The shared start sample's noise enters every interior sample: residual covariance
                 # σ²(I + 11ᵀ). Whitening it (Sherman-Morrison) only changes the sufficient statistics.
                 c = design.sum(axis=0)  # (K+1,)
@@ -255,10 +305,10 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
                 rr[members, d] = np.einsum("gi,gi->g", rd, rd) - rsum**2 / denom
                 bvec[members, d] = rd @ design - rsum[:, None] * c[None, :] / denom
                 logdet[gi, d] = math.log1p(nn - 2)
-            else:  # AR(1) noise: C = R + V W Vᵀ, R⁻¹ tridiagonal, a rank-2 Woodbury correction; O(n)
-                fd, fv, logdet_r = _ar1_filter(design, phi), _ar1_filter(_ar1_basis(nn - 2, phi), phi), \
-                    (nn - 3) * math.log1p(-phi * phi)
-                fr = _ar1_filter(rd.T, phi).T  # (G, n-2)
+            else:  # AR(2) noise: C = R + V W Vᵀ, R⁻¹ banded, a rank-2 Woodbury correction; O(n)
+                fd, fv = _ar_filter(design, roots), _ar_filter(_ar_basis(nn - 2, roots), roots)
+                logdet_r = _ar_logdet(nn - 2, roots)
+                fr = _ar_filter(rd.T, roots).T  # (G, n-2)
                 a_vv = fv.T @ fv  # (2, 2)
                 w = np.diag([1.0, -1.0])
                 core = np.linalg.inv(w + a_vv)  # (W⁻¹ + Vᵀ R⁻¹ V)⁻¹, W⁻¹ = W
@@ -274,6 +324,84 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
                       eta=eta, rr=rr, bvec=bvec, group=group.astype(np.intp), lengths=lengths.astype(np.intp),
                       gram=gram, logdet=logdet, n_boundaries=np.array([len(bd) for bd in boundaries], dtype=np.intp),
                       boundaries=boundaries, keys=[t.key for t in tracks])
+
+
+#: Root pairs (r1 >= r2) searched by the noise step (:func:`noise_statistics`, :func:`best_noise`).
+NOISE_GRID_VALUES = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99)
+
+
+def noise_grid() -> list[tuple[float, float]]:
+    """Every root pair (r1, r2), r1 >= r2, of :data:`NOISE_GRID_VALUES` (91 AR(2) noise models, i.i.d. included)."""
+    vals = NOISE_GRID_VALUES
+    return [(r1, r2) for i, r1 in enumerate(vals) for r2 in vals[: i + 1]]
+
+
+def noise_statistics(cand: Candidates, sel: NDArray[np.intp], labels: NDArray[np.intp], model: Model,
+                     tracks: Sequence[Track], config: DMPConfig, grid: Sequence[tuple[float, float]]) -> FloatArray:
+    r"""Per noise model of ``grid``: whitened residual sums of the segments ``sel`` under primitives ``labels``.
+
+    The residual of a segment is its interior samples minus the primitive's retargeted mean rollout,
+    :math:`r = y - g a(s) - \eta D \mu_m`. For every root pair q, dimension d and primitive m this returns
+    :math:`[\sum r^\top C_q^{-1} r,\ \sum n_{int},\ \sum \log\det C_q]`, shape (Q, 2, M, 3): what the
+    profile likelihood of the noise needs (:func:`best_noise`). The statistics add across partitions.
+    """
+    out = np.zeros((len(grid), 2, model.m, 3))
+    if len(sel) == 0:
+        return out
+    theta = np.concatenate([t.heading for t in tracks])
+    speed = np.concatenate([t.speed for t in tracks])
+    offsets = np.concatenate([[0], np.cumsum([t.n for t in tracks])]).astype(np.intp)
+    ga = offsets[cand.track[sel]] + cand.a[sel]
+    n = cand.n[sel]
+    w = np.diag([1.0, -1.0])
+    for nn in np.unique(n):
+        nn = int(nn)
+        if nn <= 3:
+            continue
+        rows = np.flatnonzero(n == nn)
+        agoal, design = _design(nn, config)
+        idx = ga[rows][:, None] + np.arange(1, nn - 1)[None, :]
+        y = np.stack([theta[idx] - theta[ga[rows]][:, None], speed[idx] - speed[ga[rows]][:, None]], axis=2)
+        lab = labels[rows]
+        eta = cand.eta[sel[rows]]  # (G, 2)
+        mean = eta[:, None, :] * np.einsum("ik,gdk->gid", design, model.mu[lab])  # (G, n-2, 2)
+        r = y - cand.goal[sel[rows]][:, None, :] * agoal[None, :, None] - mean
+        for q, roots in enumerate(grid):
+            if roots == (0.0, 0.0):
+                rsum = r.sum(axis=1)  # (G, 2)
+                quad = np.einsum("gid,gid->gd", r, r) - rsum**2 / (nn - 1)
+                logdet = math.log(nn - 1)
+            else:
+                fv = _ar_filter(_ar_basis(nn - 2, roots), roots)
+                avv = fv.T @ fv
+                core = np.linalg.inv(w + avv)
+                fr = _ar_filter(np.moveaxis(r, 1, 0), roots)  # (n-2, G, 2)
+                vr = np.einsum("igd,ij->gdj", fr, fv)  # (G, 2, 2)
+                quad = np.einsum("igd,igd->gd", fr, fr) - np.einsum("gdi,ij,gdj->gd", vr, core, vr)
+                logdet = _ar_logdet(nn - 2, roots) + float(np.linalg.slogdet(np.eye(2) + w @ avv)[1])
+            count = np.bincount(lab, minlength=model.m).astype(float)
+            for d in range(2):
+                out[q, d, :, 0] += np.bincount(lab, weights=quad[:, d], minlength=model.m)
+                out[q, d, :, 1] += count * (nn - 2)
+                out[q, d, :, 2] += count * logdet
+    return out
+
+
+def best_noise(stats: FloatArray, grid: Sequence[tuple[float, float]], noise_floor: Sequence[float]
+               ) -> tuple[tuple[tuple[float, float], tuple[float, float]], FloatArray]:
+    r"""Noise model of highest profile likelihood per dimension, from summed :func:`noise_statistics`.
+
+    With each primitive's noise variance at its maximum, :math:`\hat\sigma^2_{md} = Q_{md} / N_{md}` (floored
+    like the M-step), the log-likelihood of the residuals under root pair q is
+    :math:`-\tfrac12 \sum_m [N_{md} (\log 2\pi\hat\sigma^2_{md} + 1) + \sum_s \log\det C_q]`. Dimensions are
+    independent. Returns the roots ((r1, r2) for Δθ, for Δv) and the profile (Q, 2) [nats].
+    """
+    quad, count, logdet = stats[..., 0], stats[..., 1], stats[..., 2]
+    floor = np.asarray(noise_floor, dtype=float)[None, :, None] ** 2
+    sig2 = np.maximum(quad / np.maximum(count, 1.0), floor)
+    prof = -0.5 * (count * (_LOG2PI + np.log(sig2)) + quad / sig2 + logdet).sum(axis=2)  # (Q, 2)
+    best = np.argmax(prof, axis=0)
+    return (tuple(grid[int(best[0])]), tuple(grid[int(best[1])])), prof  # type: ignore[return-value]
 
 
 # ------------------------------------------------------------------------------------------------ model
@@ -829,8 +957,11 @@ def decode(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], cand: Cand
 
 # ------------------------------------------------------------------------------------------------ library
 def library_from_model(model: Model, ranges: RangeStats, cfg: SegmenterConfig, dt: float,
-                       provenance: dict[str, Any]) -> MotionPrimitiveLibrary:
-    """Turn mixture parameters into library primitives, with training ranges from the MAP segments."""
+                       provenance: dict[str, Any], noise: Any = None) -> MotionPrimitiveLibrary:
+    """Turn mixture parameters into library primitives, with training ranges from the MAP segments.
+
+    ``noise`` is the noise model the primitives were fitted under (default: ``cfg.noise_start``).
+    """
     k = cfg.dmp.n_basis
     prims = []
     for j in range(model.m):
@@ -868,7 +999,7 @@ def library_from_model(model: Model, ranges: RangeStats, cfg: SegmenterConfig, d
                                            goal_range=(gmin, gmax), duration_range=(dmin, dmax)),
             shape_factors=factors))
     return MotionPrimitiveLibrary(cfg.dmp, prims, np.exp(model.log_prior), dt, provenance,
-                                  segmentation=cfg.params(model.speed_ref))
+                                  segmentation=cfg.params(model.speed_ref, noise))
 
 
 def model_from_library(lib: MotionPrimitiveLibrary) -> Model:

@@ -52,10 +52,15 @@ def split_tracks(tracks: Sequence[Track], test_fraction: float, seed: int | None
     return train, test
 
 
+#: Named residual noise models of :func:`learn` and ``mplib learn --noise``.
+NOISE_MODELS: dict[str, Any] = {"ar1": (0.9, 0.99), "auto": "auto", "iid": 0.0}
+
+
 def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int | None = 16,
           seed: int | None = 0, p_c: float | None = None, max_span: int | None = None, progress: bool = False,
           provenance: dict[str, Any] | None = None, likelihood: str | None = None,
-          config: Any = None, mapper: Any = None, load: Any = None) -> tuple[MotionPrimitiveLibrary, Any]:
+          config: Any = None, mapper: Any = None, load: Any = None, noise: Any = None
+          ) -> tuple[MotionPrimitiveLibrary, Any]:
     """Learn a library from tracks.
 
     Parameters
@@ -77,6 +82,9 @@ def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int |
         omitted.
     config : SegmenterConfig, optional
         Full configuration of ``probs`` (its ``n_primitives`` is replaced by ``n_primitives``).
+    noise : {"ar1", "auto", "iid"} or residual_corr value, optional
+        Residual noise model of ``probs`` (:class:`mplib.SegmenterConfig` ``residual_corr``): ``"ar1"`` is the
+        default AR(1) (0.9, 0.99), ``"auto"`` estimates AR(2) roots from the data, ``"iid"`` is white noise.
     mapper : mplib._parallel.Mapper, optional
         Where the per-partition work of ``probs`` runs (e.g. :class:`mplib._distributed.DaskMapper`); the
         tracks are then cut into ``mapper.n_workers`` contiguous partitions (one without that attribute).
@@ -108,6 +116,8 @@ def learn(tracks: Sequence[Track], *, method: str = "probs", n_primitives: int |
         changes: dict[str, Any] = {}
         if likelihood is not None:
             changes["likelihood"] = likelihood
+        if noise is not None:
+            changes["residual_corr"] = NOISE_MODELS.get(noise, noise) if isinstance(noise, str) else noise
         if p_c is not None:
             changes["p_c"] = p_c
         if max_span is not None:

@@ -14,13 +14,15 @@ low-rank covariance L Lᵀ of its Gaussian over DMP weights (the ``"family"`` li
 
 File format (``*.json``, human-readable, versioned)::
 
-    {"format": "mplib-library", "version": 2, "dmp": {...DMPConfig...}, "dt": 0.1,
+    {"format": "mplib-library", "version": 3, "dmp": {...DMPConfig...}, "dt": 0.1,
      "prior": [...], "segmentation": {...SegmentationParams...},
      "primitives": [{..., "shape_factors": [[[...]]]}, ...], "provenance": {...}}
 
-Version 2 added ``"segmentation"`` (it was read back from ``provenance`` before) and ``shape_factors``.
-Version-1 files still load: their segmentation parameters come from ``provenance["segmentation"]`` (or the
-defaults) with the fixed-shape likelihood, and their primitives have no shape factors.
+Version 2 added ``"segmentation"`` (it was read back from ``provenance`` before) and ``shape_factors``;
+version 3 stores ``segmentation.residual_corr`` as AR(2) roots ``[[r1, r2], [r1, r2]]`` (version 2: the
+AR(1) pair ``[φ_Δθ, φ_Δv]``, read as roots (φ, 0)). Older files still load; version-1 files take their
+segmentation parameters from ``provenance["segmentation"]`` (or the defaults) with the fixed-shape
+likelihood, and their primitives have no shape factors.
 """
 
 from __future__ import annotations
@@ -44,8 +46,8 @@ from mplib.errors import LibraryFileError, ParameterError
 __all__ = ["Primitive", "MotionPrimitiveLibrary", "describe_primitive", "libraries_close", "FORMAT_VERSION"]
 
 FORMAT_NAME = "mplib-library"
-FORMAT_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+_READABLE_VERSIONS = (1, 2, 3)
 
 _VECTOR_FIELDS_2 = ("yd0_mean", "goal_mean", "goal_std", "goal_min", "goal_max")
 

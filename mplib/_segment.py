@@ -71,6 +71,8 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 _RESTART_ITER = 8  # EM iterations of each restart before the best one continues
+_NOISE_ROUNDS = 8  # at most this many noise steps of residual_corr="auto", each followed by EM
+_NOISE_ITER = 10  # EM iterations after each noise step (the last one continues to convergence)
 _KEEP = {"coarsen": (1.0, 1.0, 0.5, 1.0, 0.35, 0.7), "anneal": (1.0, 1.0, 0.5, 1.0, 0.35, 0.7), "none": (1.0,)}
 
 
@@ -107,7 +109,7 @@ def _check_cuts(tracks: Sequence[Track], candidate_cuts: Sequence[Any] | None, c
 
 
 def prepare_partition(partition: Any, load: Callable[[Any], Any], cuts: CutConfig, max_span: int,
-                      dmp: Any, residual_corr: float | tuple[float, float] = 0.0) -> PartitionState:
+                      dmp: Any, residual_corr: Any = 0.0) -> PartitionState:
     """Load one partition and compute its candidate statistics (runs where the partition lives).
 
     ``load(partition)`` returns a list of :class:`mplib.Track`, or a pair ``(tracks, candidate_cuts)``.
@@ -123,6 +125,13 @@ def prepare_partition(partition: Any, load: Callable[[Any], Any], cuts: CutConfi
     cut_list = _check_cuts(tracks, given, cuts)
     cand = K.candidate_statistics(tracks, cut_list, max_span, dmp, residual_corr)
     return PartitionState(tracks=tracks, cuts=cut_list, cand=cand)
+
+
+def partition_with_noise(state: PartitionState, max_span: int, dmp: Any, residual_corr: Any) -> PartitionState:
+    """Return the partition with its candidate statistics recomputed under another noise model (cuts kept)."""
+    assert state.cand is not None
+    return PartitionState(tracks=state.tracks, cuts=state.cuts,
+                          cand=K.candidate_statistics(state.tracks, state.cuts, max_span, dmp, residual_corr))
 
 
 def _given(partition: tuple[Sequence[Track], Sequence[Any] | None]) -> tuple[Sequence[Track], Any]:
@@ -164,6 +173,16 @@ def partition_em_stats(state: PartitionState, model: Model, p_c: float, max_span
     st.log_lik = float(est.log_z.sum())
     st.n_points = float(state.n_points)
     return st
+
+
+def partition_noise_stats(state: PartitionState, model: Model, p_c: float, max_span: int,
+                          grid: Sequence[tuple[float, float]], dmp: Any) -> FloatArray:
+    """Noise-model statistics (:func:`mplib._kernel.noise_statistics`) of the partition's MAP segments."""
+    assert state.cand is not None
+    est = K.e_step(state.cand, model, p_c, max_span)
+    sel = np.flatnonzero(K.viterbi(state.cand, est.score, max_span))
+    labels = np.argmax(est.resp[sel], axis=1)
+    return K.noise_statistics(state.cand, sel, labels, model, state.tracks, dmp, grid)
 
 
 def partition_decode(state: PartitionState, model: Model, p_c: float, max_span: int
@@ -289,7 +308,7 @@ class ProbabilisticSegmenter:
             raise ParameterError("Segmentation needs at least one partition. Got 0 instead.")
         started = time.perf_counter()
         prep = functools.partial(prepare_partition, load=load, cuts=cfg.cuts, max_span=cfg.max_span, dmp=cfg.dmp,
-                                 residual_corr=cfg.residual_corr)
+                                 residual_corr=cfg.noise_start)
         placed = mapper.place(prep, partitions)
         summaries = mapper.map(partition_summary, placed)
         handles = [h for h, s in zip(placed, summaries, strict=True) if s["n_tracks"] > 0]
@@ -329,6 +348,26 @@ class ProbabilisticSegmenter:
                 best = (bic, run)
         assert best is not None
         model, history, n_iter, converged = best[1]
+        noise = cfg.noise_start
+        if cfg.residual_corr == "auto":  # conditional maximisation over the noise model, then EM goes on
+            grid = K.noise_grid()
+            for _ in range(_NOISE_ROUNDS):
+                stats = np.sum(mapper.map(partition_noise_stats, handles, model, cfg.p_c, cfg.max_span, grid,
+                                          cfg.dmp), axis=0)
+                found, self.noise_profile_ = K.best_noise(stats, grid, cfg.noise_floor)
+                if found == noise:
+                    break
+                noise = found
+                handles = mapper.place(functools.partial(partition_with_noise, max_span=cfg.max_span, dmp=cfg.dmp,
+                                                         residual_corr=noise), handles)
+                more = self._run_em(mapper, handles, cfg, n_points, model, min(cfg.max_iter, _NOISE_ITER),
+                                    f"EM noise {noise}", anneal=False)
+                model, history, n_iter, converged = more[0], history + more[1], n_iter + more[2], more[3]
+
+            if not converged and cfg.max_iter > _NOISE_ITER:
+                more = self._run_em(mapper, handles, cfg, n_points, model, cfg.max_iter, "EM", anneal=False)
+                model, history, n_iter, converged = more[0], history + more[1], n_iter + more[2], more[3]
+        self.noise_: tuple[tuple[float, float], tuple[float, float]] = noise
         decoded = mapper.map(partition_decode, handles, model, cfg.p_c, cfg.max_span)
         segs = [s for part in decoded for s in part[0]]
         ranges = RangeStats.total([part[2] for part in decoded])
@@ -339,7 +378,7 @@ class ProbabilisticSegmenter:
         if cfg.n_primitives is None:
             prov["bic"] = {str(k): v for k, v in self.bic_.items()}
         prov.update(provenance or {})
-        self.library_: MotionPrimitiveLibrary = K.library_from_model(model, ranges, cfg, dt, prov)
+        self.library_: MotionPrimitiveLibrary = K.library_from_model(model, ranges, cfg, dt, prov, noise)
         self.segmentations_: list[TrackSegmentation] = segs
         self.n_primitives_ = model.m
         self.log_likelihood_ = history
@@ -458,7 +497,7 @@ def initial_library(tracks: Sequence[Track] | None = None, *, n_primitives: int 
     if len(tracks) == 0:
         raise ParameterError("Segmentation needs at least one track. Got 0 instead.")
     cuts = _check_cuts(tracks, None, cfg.cuts)
-    cand = K.candidate_statistics(tracks, cuts, 1, cfg.dmp, cfg.residual_corr)
+    cand = K.candidate_statistics(tracks, cuts, 1, cfg.dmp, cfg.noise_start)
     sel = K.init_selection(cand, 1.0, seed)
     feats = K.init_features(cand, sel, cfg.dmp)
     feats = (feats - feats.mean(axis=0)) / np.maximum(feats.std(axis=0), 1e-9)
@@ -504,7 +543,7 @@ def library_from_cuts(tracks: Sequence[Track], cuts: Sequence[Any], n_primitives
 
     cfg = dataclasses.replace(config if config is not None else SegmenterConfig(), likelihood="fixed")
     cut_list = _check_cuts(tracks, cuts, cfg.cuts)
-    cand = K.candidate_statistics(tracks, cut_list, 1, cfg.dmp, cfg.residual_corr)
+    cand = K.candidate_statistics(tracks, cut_list, 1, cfg.dmp, cfg.noise_start)
     sel = np.flatnonzero(cand.span == 1)
     if n_primitives > len(sel):
         raise ParameterError(f"{n_primitives} primitives were asked for, but the tracks hold only {len(sel)} "

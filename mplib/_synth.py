@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from mplib._dmp import DMPBatch, DMPConfig, dmp_fit, dmp_rollout, forcing_scale
 from mplib._logs import Track, make_track
+from mplib.errors import ParameterError
 
 __all__ = ["PlantedTracks", "SYNTHETIC_PRIMITIVES", "planted_tracks"]
 
@@ -71,10 +72,29 @@ def _true_batch(config: DMPConfig, dt: float) -> DMPBatch:
     return dmp_fit(demos, dt, config, yd0=np.zeros((len(demos), 2)))
 
 
+def _ar_noise(rng: np.random.Generator, n: int, roots: tuple[float, float]) -> NDArray[np.float64]:
+    """Return n samples of the unit-variance stationary AR(2) noise with real roots ``roots`` (white for (0, 0))."""
+    if tuple(roots) == (0.0, 0.0):
+        return np.asarray(rng.normal(0.0, 1.0, n))
+    from scipy.signal import lfilter
+
+    r1, r2 = (float(r) for r in roots)
+    if not (0.0 <= r1 < 1.0 and 0.0 <= r2 < 1.0):
+        raise ParameterError(f"The 'noise_roots' parameter of planted_tracks must be two floats in [0, 1). "
+                             f"Got {roots!r} instead.")
+    a1, a2 = r1 + r2, -r1 * r2
+    burn = 500
+    x = lfilter([1.0], [1.0, -a1, -a2], rng.normal(0.0, 1.0, n + burn))[burn:]
+    rho1 = a1 / (1.0 - a2)
+    var = 1.0 / (1.0 - a1 * rho1 - a2 * (a1 * rho1 + a2))  # stationary variance of unit innovations
+    return np.asarray(x / np.sqrt(var))
+
+
 def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = (3, 6),
                    spurious_per_segment: float = 1.0, heading_noise: float = 0.003, speed_noise: float = 0.03,
                    dt: float = 0.1, seed: int | None = 0, config: DMPConfig | None = None,
-                   amplitude_spread: float = 0.0, peak_cuts: bool = False) -> PlantedTracks:
+                   amplitude_spread: float = 0.0, peak_cuts: bool = False,
+                   noise_roots: tuple[float, float] = (0.0, 0.0)) -> PlantedTracks:
     """Generate tracks made of known primitives.
 
     Parameters
@@ -100,6 +120,9 @@ def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = 
     peak_cuts : bool
         Add a spurious candidate cut at the heading peak of every lane change (where the heading rate
         changes sign, as the initial cut detector finds it on real lane changes).
+    noise_roots : (float, float)
+        Roots (r1, r2) in [0, 1) of the stationary AR(2) process of the noise in both dimensions, scaled to
+        the standard deviations above ((0, 0): white noise, drawn exactly as before this option existed).
     """
     rng = np.random.default_rng(seed)
     cfg = config if config is not None else DMPConfig()
@@ -147,8 +170,8 @@ def planted_tracks(n_tracks: int = 40, *, segments_per_track: tuple[int, int] = 
         heading = np.concatenate(heading_parts)
         speed = np.concatenate(speed_parts)
         n = heading.size
-        heading_obs = heading + rng.normal(0.0, heading_noise, n)
-        speed_obs = speed + rng.normal(0.0, speed_noise, n)
+        heading_obs = heading + heading_noise * _ar_noise(rng, n, noise_roots)
+        speed_obs = speed + speed_noise * _ar_noise(rng, n, noise_roots)
         t = np.arange(n) * dt
         x = np.concatenate([[0.0], np.cumsum(speed[:-1] * np.cos(heading[:-1]) * dt)])
         yy = np.concatenate([[0.0], np.cumsum(speed[:-1] * np.sin(heading[:-1]) * dt)])

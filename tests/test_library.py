@@ -45,7 +45,7 @@ def test_save_load_round_trip(tmp_path, library):
         np.testing.assert_array_equal(p.goal_min, q.goal_min)
         assert p.description == q.description
     data = json.loads(path.read_text())
-    assert data["format"] == "mplib-library" and data["version"] == 2
+    assert data["format"] == "mplib-library" and data["version"] == 3
     assert loaded.segmentation == library.segmentation
     assert "segmentation" not in data["provenance"]  # model state lives in the typed config, not provenance
     assert data["provenance"]["method"] == "probs" and data["provenance"]["seed"] == 0
@@ -54,7 +54,7 @@ def test_save_load_round_trip(tmp_path, library):
 @pytest.mark.parametrize("damage, message", [
     (lambda t: t[: len(t) // 2], "truncated"),
     (lambda t: "garbage\x00" + t, "corrupted"),
-    (lambda t: t.replace('"version": 2', '"version": 99'), "version 99"),
+    (lambda t: t.replace('"version": 3', '"version": 99'), "version 99"),
     (lambda t: t.replace('"likelihood": "fixed"', '"likelihood": "magic"'), "segmentation"),
     (lambda t: t.replace('"format": "mplib-library"', '"format": "other"'), "not an mplib library"),
     (lambda t: t.replace('"weights"', '"wheights"', 1), "weights"),
@@ -172,3 +172,18 @@ def test_version_1_files_load_with_their_legacy_segmentation(tmp_path, library):
     data["provenance"] = {}
     path.write_text(json.dumps(data))
     assert MotionPrimitiveLibrary.load(path).segmentation.p_c == 0.5
+
+
+def test_version_2_files_load_their_ar1_noise_as_ar2_roots(tmp_path, library):
+    """A version-2 file stores residual_corr as the AR(1) pair [φ_Δθ, φ_Δv]; it reads as roots (φ, 0)."""
+    data = library.to_dict()
+    data["version"] = 2
+    data["segmentation"]["residual_corr"] = [0.9, 0.99]
+    path = tmp_path / "v2.json"
+    path.write_text(json.dumps(data))
+    old = MotionPrimitiveLibrary.load(path)
+    assert old.segmentation.residual_corr == ((0.9, 0.0), (0.99, 0.0))
+    data["segmentation"]["residual_corr"] = [0.9, 1.5]
+    path.write_text(json.dumps(data))
+    with pytest.raises(LibraryFileError, match="residual_corr"):
+        MotionPrimitiveLibrary.load(path)
