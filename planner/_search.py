@@ -161,10 +161,19 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     exempt = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
     s_ego, _ = lane_local(ego_lane, state.ego[:2])
+    ego_index = state.ego_lane_index
     for i, li in enumerate(prediction.lane_index):
-        if li is not None and li == state.ego_lane_index:
-            s_o, _ = lane_local(ego_lane, prediction.xy[i, 0])
-            exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
+        if li is None:
+            continue
+        same = li == ego_index
+        # the same lane on the road segment before the ego's (highway-env numbers the lanes of consecutive
+        # segments alike): a follower there was not recognised as one, and braking in lane for a leader failed
+        # against its prediction, which does not react to the ego (exit-v0 seed 20)
+        before = len(li) == 3 and len(ego_index) == 3 and li[1] == ego_index[0] and li[2] == ego_index[2]
+        if same or before:
+            s_o, r_o = lane_local(ego_lane, prediction.xy[i, 0])
+            exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i]) and (
+                same or abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0)))
     boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
     allow = None
     rss = None

@@ -224,3 +224,30 @@ def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
     soft = cfg.with_overrides({"max_brake": cfg.emergency_decel})
     soft_plan = PrimitivePlanner(library, soft).plan(state)
     assert _plan_collides(ctx, soft, soft_plan), "the scene does not need the vehicle's braking limit"
+
+
+def test_a_follower_on_the_previous_road_segment_is_a_follower(library):
+    """exit-v0 seed 20: the lanes of consecutive road segments share their numbers, and a car behind the ego in its
+    lane but still on the previous segment was not taken for a follower. Its prediction does not react to the ego,
+    so every in-lane braking plan "hit" it: when the leader slowed, the ego found no plan, stopped dead at
+    ``emergency_decel`` in a moving lane and was rear-ended. It is a follower like one on the ego's segment."""
+    from planner._search import braking_plan
+
+    env = gym.make("exit-v0")
+    env.reset(seed=0)
+    base = WorldState.from_env(env)
+    env.close()
+    follower = _car(387.0, 2, 16.0, lanes=("0", "1"))
+    other_lane = _car(395.0, 3, 14.0, lanes=("0", "1"))
+    leader = _car(436.0, 2, 16.0, target_speed=8.0, lanes=("1", "2"))  # slowing down
+    state = _scene(base, (420.0, 8.0, 0.0, 16.5), [follower, other_lane, leader])
+    assert state.ego_lane_index == ("1", "2", 2)
+    cfg = PlannerConfig.for_env("exit-v0")
+    ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
+    assert ctx.exempt_follower.tolist() == [True, False, False]
+    assert braking_plan(ctx, cfg) is not None
+    not_exempt = dataclasses.replace(ctx, exempt_follower=np.zeros(3, dtype=bool))
+    assert braking_plan(not_exempt, cfg) is None, "the scene does not need the follower rule"
+    planner = PrimitivePlanner(library, cfg)
+    planner.plan(state)
+    assert not planner.info.emergency
