@@ -185,8 +185,9 @@ class SegmenterConfig:
         (i.i.d.) to 5.22 nats per sample. ``"auto"`` estimates the roots: EM runs under the default, then up
         to 8 rounds of a conditional-maximisation step (the root pair of highest profile likelihood of the
         MAP segments' residuals, per dimension, on a grid of 91 pairs: :func:`mplib._kernel.best_noise`),
-        each followed by EM; the library stores the roots found. On white-noise synthetic data it finds
-        nearly white noise; on the bundled logs it runs to the grid's smoothest model (0.99, 0.99), with a
+        each followed by EM; the library stores the roots found. The estimate measures how smooth the
+        residuals are, model misfit included: on white-noise synthetic data with the true candidate cuts it
+        finds nearly white noise; on the bundled logs it runs to the grid's smoothest model (0.99, 0.99), with a
         held-out log-likelihood of 7.2 nats per sample and far fewer cuts, but the longer segments are
         reconstructed worse by the primitives' mean shapes (README, Segmentation), so it is not the default.
     n_factors : int

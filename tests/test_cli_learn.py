@@ -44,6 +44,20 @@ def test_learn_json(logs, tmp_path, capsys):
     assert path.exists()
 
 
+def test_learn_noise_auto_stores_the_estimated_roots(logs, tmp_path, capsys):
+    """--noise auto writes the roots it estimated (not the AR(1) it starts from) and records the request."""
+    from mplib import MotionPrimitiveLibrary
+    from mplib._kernel import noise_grid
+
+    path = tmp_path / "auto.json"
+    assert main(["learn", str(logs[0]), "-o", str(path), "--primitives", "5", "--noise", "auto", "--json"]) == 0
+    _json(capsys)
+    lib = MotionPrimitiveLibrary.load(path)
+    roots = lib.segmentation.residual_corr
+    assert all(r in noise_grid() for r in roots) and roots != ((0.9, 0.0), (0.99, 0.0))
+    assert lib.provenance["config"]["residual_corr"] == "auto"
+
+
 def test_learn_emgmm(logs, tmp_path, capsys):
     assert main(["learn", str(logs[0]), "-o", str(tmp_path / "g.json"), "--method", "emgmm",
                  "--primitives", "3", "--json"]) == 0
