@@ -138,6 +138,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     head = np.empty(k)
     route = list(other.route) if other.route else None
     offset = 0.0  # arc length where the current lane starts, in the prediction's s
+    r_amp, t_start = r0, 0.0  # the lateral offset decays from r_amp at t_start on the current lane
     remaining = np.ones(k, dtype=bool)
     for _ in range(16):
         local = s - offset
@@ -158,9 +159,22 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
             head[remaining] = h
             remaining[:] = False
             break
-        offset += float(lane.length)
+        # the next lane need not start where this one ends (a roundabout entry ends inside the ring): go on
+        # from the predicted point, in the next lane's coordinates, with its lateral offset decaying from
+        # there, as the vehicle's steering does. Restarting at the next lane's s = 0 made the prediction jump
+        # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
+        s_switch = offset + float(lane.length)
+        t_switch = float(np.interp(s_switch, s, times))
+        r_switch = r_amp * math.exp(-(t_switch - t_start) / tau_lateral)
+        end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
         index = nxt
         lane = network.get_lane(index)
+        s_new_arr, r_new_arr = lane_local(lane, end)
+        offset = s_switch - float(s_new_arr)
+        r_amp, t_start = float(r_new_arr), t_switch
+        decay_new = np.exp(-(times[remaining] - t_start) / tau_lateral)
+        r[remaining] = r_amp * decay_new
+        dr_ds[remaining] = -r_amp * decay_new / (tau_lateral * max(v, 1e-3))
     if np.any(remaining):  # more lanes than the loop allows within the horizon: hold the last pose
         last = np.flatnonzero(~remaining)
         j = int(last[-1]) if last.size else 0

@@ -167,10 +167,10 @@ def test_prediction_follows_curved_route():
     ratio = step[moving] / (pred.speed[moving, None] * 0.1)
     # constant speed along the lanes (SineLane arc lengths run up to ~6 % longer than their s) ...
     assert np.all(np.median(ratio, axis=1) == pytest.approx(1.0, abs=0.06))
-    # ... with one jump at most per vehicle, where highway-env's roundabout exit lanes start up to ~9 m
-    # away from the ring's end
-    assert np.all(np.sum(ratio > 1.1, axis=1) <= 1)
-    assert np.max(step) < 10.0
+    # ... and continuous where one lane ends and the next starts elsewhere (highway-env's roundabout entries end
+    # inside the ring, its exits start up to ~9 m from the ring's end): the prediction goes on from where it is
+    # and converges onto the next lane, so a step is at most a little longer than v·dt, never a jump
+    assert np.all(ratio < 1.25)
 
 
 # --- costs ---------------------------------------------------------------------------------------

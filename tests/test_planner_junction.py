@@ -189,3 +189,14 @@ def test_committed_ego_clears_the_junction(seed):
 
     result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(seed)
     assert not result.metrics["crashed"], result.metrics
+
+
+def test_roundabout_entrant_merging_ahead_is_predicted_through_the_merge():
+    """roundabout-v0 seed 12 (closed-loop benchmark): an entrant at 12 m/s merged into the ring just ahead of the
+    ego. Its predicted path restarted at the ring lane's s = 0 when it left the entry lane, jumping 4-5 m over the
+    place the ego drove into, so the ego's plan looked clear. The prediction now goes on from where the entrant is."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("roundabout-v0", "primitives", bundled_library()).run(12)
+    assert not result.metrics["crashed"], result.metrics
