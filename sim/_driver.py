@@ -117,6 +117,24 @@ def restore_traffic_defaults(env: Any) -> None:
         setattr(cls, k, v)
 
 
+def record_traffic_defaults() -> None:
+    """Record the IDM parameters of highway-env's IDM traffic classes before any env of this process builds traffic.
+
+    :func:`restore_traffic_defaults` records a class at its first call, which is after ``gym.make``: when the first
+    env of a process was intersection-v0, whose construction already builds traffic, the intersection's values
+    were recorded as the defaults, and every later episode of any scenario drove with them (two-way-v0 after
+    intersection-v0 in one benchmark process: 1,230 emergency plans instead of 303). Called by
+    :func:`make_highway_env` before it makes an env.
+    """
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    stack = [IDMVehicle]
+    while stack:
+        cls = stack.pop()
+        _CLASS_DEFAULTS.setdefault(cls, {k: getattr(cls, k) for k in _CLASS_PARAMETERS if hasattr(cls, k)})
+        stack.extend(cls.__subclasses__())
+
+
 def install_ego(env: Any, old: Any, new: Any) -> None:
     """Put ``new`` in the place of the ego ``old`` in ``env.road.vehicles`` and ``env.controlled_vehicles``.
 
@@ -522,6 +540,7 @@ def make_highway_env(env_id: str, *, config: dict[str, Any] | None = None,
     kwargs: dict[str, Any] = {"render_mode": render_mode}
     if config:
         kwargs["config"] = dict(config)
+    record_traffic_defaults()
     with warnings.catch_warnings():
         # merge-v0, roundabout-v0 and intersection-v0 have newer versions; we use these on purpose.
         warnings.filterwarnings("ignore", message=".*is out of date.*")

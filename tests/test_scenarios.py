@@ -101,3 +101,23 @@ def test_episode_does_not_depend_on_scenarios_run_before_it() -> None:
     junction.reset(seed=0)
     junction.close()
     assert highway() == before
+
+
+def test_traffic_defaults_survive_an_intersection_as_the_first_env_of_a_process() -> None:
+    """The defaults were recorded at the first reset, after ``gym.make``: with intersection-v0 as the process's first
+    env its construction had already set the intersection's IDM on the class, and every later episode used it."""
+    import subprocess
+    import sys
+
+    code = (
+        "from highway_env.vehicle.behavior import IDMVehicle as I\n"
+        "keys = ('DISTANCE_WANTED', 'COMFORT_ACC_MAX', 'COMFORT_ACC_MIN', 'TIME_WANTED')\n"
+        "pristine = [getattr(I, k) for k in keys]\n"
+        "from sim import TrajectoryDriver\n"
+        "d = TrajectoryDriver('intersection-v0'); d.reset(seed=0); d.close()\n"
+        "assert [getattr(I, k) for k in keys] != pristine, 'intersection-v0 no longer changes the class'\n"
+        "h = TrajectoryDriver('two-way-v0'); h.reset(seed=0); h.close()\n"
+        "assert [getattr(I, k) for k in keys] == pristine, [getattr(I, k) for k in keys]\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
