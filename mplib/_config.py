@@ -292,8 +292,9 @@ class SegmenterConfig:
     @property
     def noise_start(self) -> Roots:
         """The noise model EM starts from: ``residual_corr``, or :data:`AUTO_NOISE_START` for ``"auto"``."""
-        return AUTO_NOISE_START if self.residual_corr == "auto" else _check_corr("SegmenterConfig",
-                                                                                  self.residual_corr)
+        if self.residual_corr == "auto":
+            return AUTO_NOISE_START
+        return self.residual_corr  # type: ignore[return-value]  # normalised to roots in __post_init__
 
     def params(self, speed_ref: tuple[float, float], noise: Roots | None = None) -> SegmentationParams:
         """Return the :class:`SegmentationParams` that a library learned with this configuration carries.

@@ -224,6 +224,31 @@ def _ar_basis(n_int: int, roots: tuple[float, float]) -> FloatArray:
     return np.stack([1.0 - u, u], axis=1)
 
 
+def _goal_residuals(theta: FloatArray, speed: FloatArray, start: NDArray[np.intp], goal: FloatArray, n: int,
+                    agoal: FloatArray) -> FloatArray:
+    """Interior residuals y − g a(s) (G, n-2, 2) of segments of n samples starting at global samples ``start``.
+
+    ``theta``, ``speed``: the tracks' samples concatenated; y is [Δθ, Δv] from each segment's start sample.
+    """
+    idx = start[:, None] + np.arange(1, n - 1)[None, :]  # (G, n-2) global sample indices
+    y = np.stack([theta[idx] - theta[start][:, None], speed[idx] - speed[start][:, None]], axis=2)
+    return np.asarray(y - goal[:, None, :] * agoal[None, :, None])
+
+
+_W = np.diag([1.0, -1.0])  # C = R + V W Vᵀ (:func:`_ar_basis`)
+
+
+def _ar_woodbury(n_int: int, roots: tuple[float, float]) -> tuple[FloatArray, FloatArray, float]:
+    """Whitened basis F V (n_int, 2), Woodbury core (W + Vᵀ R⁻¹ V)⁻¹ (2, 2) and log det C of one segment length.
+
+    With them, for whitened x = F x and y = F y: xᵀ C⁻¹ y = xᵀy − (xᵀ F V) core (F V)ᵀ y (:func:`_ar_filter`).
+    """
+    fv = _ar_filter(_ar_basis(n_int, roots), roots)
+    a_vv = fv.T @ fv
+    core = np.asarray(np.linalg.inv(_W + a_vv), dtype=np.float64)  # W⁻¹ = W
+    return fv, core, _ar_logdet(n_int, roots) + float(np.linalg.slogdet(np.eye(2) + _W @ a_vv)[1])
+
+
 def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp]], max_span: int,
                          config: DMPConfig, residual_corr: Any = 0.0) -> Candidates:
     """Enumerate the candidate segments of every track and compute their sufficient statistics.
@@ -289,10 +314,7 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
         if nn <= 2:
             continue
         agoal, design = _design(nn, config)
-        idx = ga[members][:, None] + np.arange(1, nn - 1)[None, :]  # (G, n-2) global sample indices
-        y = np.stack([theta[idx] - theta[ga[members]][:, None], speed[idx] - speed[ga[members]][:, None]],
-                     axis=2)  # (G, n-2, 2)
-        r = y - goal[members][:, None, :] * agoal[None, :, None]
+        r = _goal_residuals(theta, speed, ga[members], goal[members], nn, agoal)  # (G, n-2, 2)
         for d, roots in enumerate(noise):
             rd = r[:, :, d]  # (G, n-2)
             if roots == (0.0, 0.0):
@@ -306,18 +328,14 @@ def candidate_statistics(tracks: Sequence[Track], cuts: Sequence[NDArray[np.intp
                 bvec[members, d] = rd @ design - rsum[:, None] * c[None, :] / denom
                 logdet[gi, d] = math.log1p(nn - 2)
             else:  # AR(2) noise: C = R + V W Vᵀ, R⁻¹ banded, a rank-2 Woodbury correction; O(n)
-                fd, fv = _ar_filter(design, roots), _ar_filter(_ar_basis(nn - 2, roots), roots)
-                logdet_r = _ar_logdet(nn - 2, roots)
+                fd = _ar_filter(design, roots)
+                fv, core, logdet[gi, d] = _ar_woodbury(nn - 2, roots)
                 fr = _ar_filter(rd.T, roots).T  # (G, n-2)
-                a_vv = fv.T @ fv  # (2, 2)
-                w = np.diag([1.0, -1.0])
-                core = np.linalg.inv(w + a_vv)  # (W⁻¹ + Vᵀ R⁻¹ V)⁻¹, W⁻¹ = W
                 vd = fv.T @ fd  # (2, K+1)
                 vr = fr @ fv  # (G, 2)
                 gram[gi, d] = fd.T @ fd - vd.T @ core @ vd
                 rr[members, d] = np.einsum("gi,gi->g", fr, fr) - np.einsum("gi,ij,gj->g", vr, core, vr)
                 bvec[members, d] = fr @ fd - vr @ core @ vd
-                logdet[gi, d] = logdet_r + float(np.linalg.slogdet(np.eye(2) + w @ a_vv)[1])
     return Candidates(track=track, i=np.concatenate(i_l).astype(np.intp),
                       span=np.concatenate(sp_l).astype(np.intp), a=a, b=b, n=n,
                       n_int=np.maximum(n - 2, 0).astype(float), v_init=v_init, goal=goal, duration=duration,
@@ -353,32 +371,26 @@ def noise_statistics(cand: Candidates, sel: NDArray[np.intp], labels: NDArray[np
     offsets = np.concatenate([[0], np.cumsum([t.n for t in tracks])]).astype(np.intp)
     ga = offsets[cand.track[sel]] + cand.a[sel]
     n = cand.n[sel]
-    w = np.diag([1.0, -1.0])
     for nn in np.unique(n):
         nn = int(nn)
         if nn <= 3:
             continue
         rows = np.flatnonzero(n == nn)
         agoal, design = _design(nn, config)
-        idx = ga[rows][:, None] + np.arange(1, nn - 1)[None, :]
-        y = np.stack([theta[idx] - theta[ga[rows]][:, None], speed[idx] - speed[ga[rows]][:, None]], axis=2)
         lab = labels[rows]
         eta = cand.eta[sel[rows]]  # (G, 2)
         mean = eta[:, None, :] * np.einsum("ik,gdk->gid", design, model.mu[lab])  # (G, n-2, 2)
-        r = y - cand.goal[sel[rows]][:, None, :] * agoal[None, :, None] - mean
+        r = _goal_residuals(theta, speed, ga[rows], cand.goal[sel[rows]], nn, agoal) - mean
         for q, roots in enumerate(grid):
             if roots == (0.0, 0.0):
                 rsum = r.sum(axis=1)  # (G, 2)
                 quad = np.einsum("gid,gid->gd", r, r) - rsum**2 / (nn - 1)
                 logdet = math.log(nn - 1)
             else:
-                fv = _ar_filter(_ar_basis(nn - 2, roots), roots)
-                avv = fv.T @ fv
-                core = np.linalg.inv(w + avv)
+                fv, core, logdet = _ar_woodbury(nn - 2, roots)
                 fr = _ar_filter(np.moveaxis(r, 1, 0), roots)  # (n-2, G, 2)
                 vr = np.einsum("igd,ij->gdj", fr, fv)  # (G, 2, 2)
                 quad = np.einsum("igd,igd->gd", fr, fr) - np.einsum("gdi,ij,gdj->gd", vr, core, vr)
-                logdet = _ar_logdet(nn - 2, roots) + float(np.linalg.slogdet(np.eye(2) + w @ avv)[1])
             count = np.bincount(lab, minlength=model.m).astype(float)
             for d in range(2):
                 out[q, d, :, 0] += np.bincount(lab, weights=quad[:, d], minlength=model.m)

@@ -193,6 +193,14 @@ def partition_decode(state: PartitionState, model: Model, p_c: float, max_span: 
     return segs, float(log_z.sum()), ranges
 
 
+_Run = tuple[Model, list[float], int, bool]  # model, log-likelihood per E-step, E-steps, converged
+
+
+def _chain(run: _Run, more: _Run) -> _Run:
+    """One EM run continued by another: the second's model and convergence, both histories and counts."""
+    return more[0], run[1] + more[1], run[2] + more[2], more[3]
+
+
 # ------------------------------------------------------------------------------------------------ estimator
 class ProbabilisticSegmenter:
     """EM segmentation of tracks into motion primitives, learning the library jointly (Sec. III-C).
@@ -341,18 +349,18 @@ class ProbabilisticSegmenter:
             if cfg.n_init > 1 and not run[3] and cfg.max_iter > run[2]:
                 more = self._run_em(mapper, handles, cfg, n_points, run[0], cfg.max_iter - run[2], f"EM M={m}",
                                     anneal=False)
-                run = (more[0], run[1] + more[1], run[2] + more[2], more[3])
+                run = _chain(run, more)
             bic = -2.0 * run[1][-1] + K.n_params(m, cfg.dmp.n_basis, cfg.rank) * math.log(n_points)
             self.bic_[m] = bic
             if best is None or bic < best[0]:
                 best = (bic, run)
         assert best is not None
-        model, history, n_iter, converged = best[1]
+        run = best[1]
         noise = cfg.noise_start
         if cfg.residual_corr == "auto":  # conditional maximisation over the noise model, then EM goes on
             grid = K.noise_grid()
             for _ in range(_NOISE_ROUNDS):
-                stats = np.sum(mapper.map(partition_noise_stats, handles, model, cfg.p_c, cfg.max_span, grid,
+                stats = np.sum(mapper.map(partition_noise_stats, handles, run[0], cfg.p_c, cfg.max_span, grid,
                                           cfg.dmp), axis=0)
                 found, self.noise_profile_ = K.best_noise(stats, grid, cfg.noise_floor)
                 if found == noise:
@@ -360,13 +368,12 @@ class ProbabilisticSegmenter:
                 noise = found
                 handles = mapper.place(functools.partial(partition_with_noise, max_span=cfg.max_span, dmp=cfg.dmp,
                                                          residual_corr=noise), handles)
-                more = self._run_em(mapper, handles, cfg, n_points, model, min(cfg.max_iter, _NOISE_ITER),
-                                    f"EM noise {noise}", anneal=False)
-                model, history, n_iter, converged = more[0], history + more[1], n_iter + more[2], more[3]
-
-            if not converged and cfg.max_iter > _NOISE_ITER:
-                more = self._run_em(mapper, handles, cfg, n_points, model, cfg.max_iter, "EM", anneal=False)
-                model, history, n_iter, converged = more[0], history + more[1], n_iter + more[2], more[3]
+                run = _chain(run, self._run_em(mapper, handles, cfg, n_points, run[0], min(cfg.max_iter, _NOISE_ITER),
+                                               f"EM noise {noise}", anneal=False))
+            if not run[3] and cfg.max_iter > _NOISE_ITER:
+                run = _chain(run, self._run_em(mapper, handles, cfg, n_points, run[0], cfg.max_iter, "EM",
+                                               anneal=False))
+        model, history, n_iter, converged = run
         self.noise_: tuple[tuple[float, float], tuple[float, float]] = noise
         decoded = mapper.map(partition_decode, handles, model, cfg.p_c, cfg.max_span)
         segs = [s for part in decoded for s in part[0]]

@@ -171,11 +171,14 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         # against its prediction, which does not react to the ego (exit-v0 seed 20). It must drive along the
         # ego's lane: two-way-v0's oncoming lane ends where the ego's starts and lies on top of it
         before = len(li) == 3 and len(ego_index) == 3 and li[1] == ego_index[0] and li[2] == ego_index[2]
-        if same or before:
-            s_o, r_o = lane_local(ego_lane, prediction.xy[i, 0])
+        if not (same or before):
+            continue
+        s_o, r_o = lane_local(ego_lane, prediction.xy[i, 0])
+        behind = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
+        if behind and before and not same:
             along = abs(float(wrap_angle(prediction.heading[i, 0] - lane_heading(ego_lane, s_o)))) < 0.25 * math.pi
-            exempt[i] = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i]) and (
-                same or (abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0)) and along))
+            behind = along and abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0))
+        exempt[i] = behind
     boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
     allow = None
     rss = None

@@ -100,6 +100,11 @@ _CLASS_PARAMETERS: tuple[str, ...] = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COM
 _CLASS_DEFAULTS: dict[type, dict[str, Any]] = {}
 
 
+def _class_parameters(cls: type) -> dict[str, Any]:
+    """Return the values of :data:`_CLASS_PARAMETERS` that a traffic class has now."""
+    return {k: getattr(cls, k) for k in _CLASS_PARAMETERS if hasattr(cls, k)}
+
+
 def restore_traffic_defaults(env: Any) -> None:
     """Undo highway-env's class-level changes to the traffic's IDM parameters before a reset.
 
@@ -112,7 +117,7 @@ def restore_traffic_defaults(env: Any) -> None:
     if not path:
         return
     cls = utils.class_from_path(path)
-    saved = _CLASS_DEFAULTS.setdefault(cls, {k: getattr(cls, k) for k in _CLASS_PARAMETERS if hasattr(cls, k)})
+    saved = _CLASS_DEFAULTS.setdefault(cls, _class_parameters(cls))
     for k, v in saved.items():
         setattr(cls, k, v)
 
@@ -131,7 +136,7 @@ def record_traffic_defaults() -> None:
     stack = [IDMVehicle]
     while stack:
         cls = stack.pop()
-        _CLASS_DEFAULTS.setdefault(cls, {k: getattr(cls, k) for k in _CLASS_PARAMETERS if hasattr(cls, k)})
+        _CLASS_DEFAULTS.setdefault(cls, _class_parameters(cls))
         stack.extend(cls.__subclasses__())
 
 
