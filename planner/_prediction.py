@@ -9,8 +9,9 @@ Each vehicle keeps its current speed and follows the centre line of its *target*
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
 own route (or ``RoadNetwork.next_lane`` without one). Its lateral offset from that lane decays
 exponentially with time constant ``tau_lateral`` (about the time highway-env's lateral controller takes),
-so a lane change already in progress is completed; its heading follows the lane plus the heading of that
-lateral motion. Solid obstacles stand still.
+so a lane change already in progress is completed; its course follows the lane plus the heading of that
+lateral motion, and its body heading lags the course by the slip angle of highway-env's kinematic bicycle
+(:func:`body_heading`). Solid obstacles stand still.
 
 What it misses, deliberately (it is the cheap baseline of interaction-free prediction):
 
@@ -96,7 +97,8 @@ class Prediction:
 
 
 def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
-                    tau_lateral: float = 1.0, dist: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                    tau_lateral: float = 1.0, dist: FloatArray | None = None, *, body: bool = True
+                    ) -> tuple[FloatArray, FloatArray]:
     """Lane-following constant-speed prediction of one road user.
 
     Parameters
@@ -111,6 +113,11 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         Time constant of the decay of the lateral offset to the lane centre [s].
     dist : ndarray of shape (K,), optional
         Distance travelled along the lanes at each time [m] (default ``v · times``: constant speed).
+    body : bool
+        Model highway-env's lane controller in curves: return the body heading (:func:`body_heading`: what
+        the vehicle's box is turned by) rather than the course, and let the lateral offset settle at
+        :func:`steady_offset` rather than at the centre line. False gives the centre-line course that
+        highway-env's ``predict_trajectory_constant_speed`` uses for its yielding rules.
 
     Returns
     -------
@@ -131,19 +138,29 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))
     s0, r0 = float(s0_arr), float(r0_arr)
     s = s0 + dist
-    decay = np.exp(-times / tau_lateral)
-    r = r0 * decay
-    dr_ds = -r0 * decay / (tau_lateral * max(v, 1e-3))
+    speed = np.maximum(np.gradient(dist, times), 0.0) if k > 1 else np.full(k, v)
+    r = np.zeros(k)
+    dr_ds = np.zeros(k)
     xy = np.empty((k, 2))
     head = np.empty(k)
     route = list(other.route) if other.route else None
     offset = 0.0  # arc length where the current lane starts, in the prediction's s
     r_amp, t_start = r0, 0.0  # the lateral offset decays from r_amp at t_start on the current lane
     remaining = np.ones(k, dtype=bool)
+    kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
+
+    def settle(lane_: object, local_: FloatArray, t_: FloatArray, v_: FloatArray) -> tuple[FloatArray, ...]:
+        """Offset, its slope along the lane and the lane curvature on the current lane at some samples."""
+        kap = _lane_curvature(lane_, local_) if body else np.zeros(local_.shape)
+        r_ss = steady_offset(kap, v_, float(other.length)) if body else 0.0
+        dec = np.exp(-(t_ - t_start) / tau_lateral)
+        return r_ss + (r_amp - r_ss) * dec, -(r_amp - r_ss) * dec / (tau_lateral * max(v, 1e-3)), kap
+
     for _ in range(16):
         local = s - offset
         on = remaining & (local <= lane.length)
         if np.any(on):
+            r[on], dr_ds[on], kappa[on] = settle(lane, local[on], times[on], speed[on])
             xy[on] = lane_position(lane, local[on], r[on])
             head[on] = lane_heading(lane, local[on]) + np.arctan(dr_ds[on])
             remaining &= ~on
@@ -165,16 +182,15 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
         s_switch = offset + float(lane.length)
         t_switch = float(np.interp(s_switch, s, times))
-        r_switch = r_amp * math.exp(-(t_switch - t_start) / tau_lateral)
+        v_switch = float(np.interp(s_switch, s, speed))
+        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]),
+                                np.array([v_switch]))[0][0])
         end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
         index = nxt
         lane = network.get_lane(index)
         s_new_arr, r_new_arr = lane_local(lane, end)
         offset = s_switch - float(s_new_arr)
         r_amp, t_start = float(r_new_arr), t_switch
-        decay_new = np.exp(-(times[remaining] - t_start) / tau_lateral)
-        r[remaining] = r_amp * decay_new
-        dr_ds[remaining] = -r_amp * decay_new / (tau_lateral * max(v, 1e-3))
     if np.any(remaining):  # more lanes than the loop allows within the horizon: hold the last pose
         last = np.flatnonzero(~remaining)
         j = int(last[-1]) if last.size else 0
@@ -183,11 +199,73 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     # continuity with the measured pose at t = 0 (lane approximation error fades over 1 s)
     fade = np.exp(-times / 1.0)[:, None]
     xy = xy + fade * (np.array([x, y]) - xy[0])
+    if body:
+        head = body_heading(head, kappa, float(other.length))
     return xy, head
 
 
+def _wrap(a: float | FloatArray) -> FloatArray:
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatArray:
+    """Body heading of a highway-env vehicle that moves along a path with the given course and curvature.
+
+    highway-env's vehicles are kinematic bicycles referenced at their centre: they move along
+    ``heading + β`` and turn at ``v sin β / (L / 2)``, so on a path of curvature ``κ`` the body lags the
+    course by the slip angle ``β = asin(κ L / 2)`` (0.19 rad on the intersection's 13 m left-turn arcs).
+    Taking the course for the heading put a turning car's corners up to 0.5 m off (intersection-v0
+    seed 63: a left-turner's corner clipped the ego 0.3 m inside the checked margin).
+
+    Parameters
+    ----------
+    course : ndarray of shape (K,)
+        Course angles along the predicted path [rad].
+    kappa : ndarray of shape (K,)
+        Path curvature at each sample [1/m] (positive to the left).
+    length : float
+        Vehicle length [m].
+
+    Returns
+    -------
+    ndarray of shape (K,)
+        Headings [rad]; ``|β|`` is capped at :data:`MAX_SLIP` (highway-env's steering limit).
+    """
+    beta = np.arcsin(np.clip(0.5 * length * kappa, -1.0, 1.0))
+    return course - np.clip(beta, -MAX_SLIP, MAX_SLIP)
+
+
+#: [rad] largest slip angle of highway-env's bicycle: atan(tan(MAX_STEERING_ANGLE = π/3) / 2)
+MAX_SLIP = math.atan(0.5 * math.tan(math.pi / 3.0))
+
+
+def steady_offset(kappa: FloatArray, speed: FloatArray, length: float) -> FloatArray:
+    """Lateral offset [m] (positive to the left) at which highway-env's lane controller settles in a curve.
+
+    ``ControlledVehicle.steering_control`` aims the heading at the lane's heading ``TAU_PURSUIT · v``
+    ahead plus ``asin(−r / (TAU_LATERAL · v))``, with heading rate ``(aim − heading) / TAU_HEADING``. It
+    aims the body, which lags the course by the slip angle β (:func:`body_heading`); holding the turn rate
+    ``v κ`` in steady state needs ``asin(−r / (TAU_LATERAL v)) = v κ (TAU_HEADING − TAU_PURSUIT) − β``
+    (to first order in ``κ r``; in highway-env's simulation at 15 Hz the car settles within 0.1 m of it).
+    So a car rides inside a tight low-speed curve (0.45 m at 5 m/s, 0.64 m at 8.5 m/s on the intersection's
+    13 m arcs) and outside a wide fast one.
+    """
+    beta = np.arcsin(np.clip(0.5 * length * kappa, -1.0, 1.0))
+    aim = np.clip(speed * kappa * (_TAU_HEADING - _TAU_PURSUIT) - beta, -0.25 * np.pi, 0.25 * np.pi)
+    return -_TAU_LATERAL * np.maximum(speed, 0.0) * np.sin(aim)
+
+
+#: highway-env 1.12's ControlledVehicle controller time constants [s]: TAU_HEADING, TAU_PURSUIT, TAU_LATERAL
+_TAU_HEADING, _TAU_PURSUIT, _TAU_LATERAL = 0.2, 0.1, 0.6
+
+
+def _lane_curvature(lane: object, s: FloatArray) -> FloatArray:
+    """Curvature of a lane's centre line at arc lengths ``s`` [1/m] (central difference over 1 m)."""
+    return _wrap(lane_heading(lane, s + 0.5) - lane_heading(lane, s - 0.5)) / 1.0
+
+
 def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: float | None = None,
-                           tau_lateral: float = 1.0) -> Prediction:
+                           tau_lateral: float = 1.0, body: bool = True) -> Prediction:
     """Predict every other road user of a snapshot.
 
     Parameters
@@ -200,6 +278,8 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
         Ignore road users farther than this from the ego [m].
     tau_lateral : float
         See :func:`predict_vehicle` [s].
+    body : bool
+        See :func:`predict_vehicle` (False: mplib 0.4's centre-line course, for comparison).
 
     Returns
     -------
@@ -214,7 +294,7 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
     xy = np.empty((n, k, 2))
     heading = np.empty((n, k))
     for i, o in enumerate(kept):
-        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral)
+        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, body=body)
     return Prediction(
         times=times, xy=xy, heading=heading,
         speed=np.array([o.state[3] for o in kept], dtype=np.float64),
@@ -324,7 +404,7 @@ def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, he
 
 
 def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None = None,
-                tau_lateral: float = 1.0) -> Prediction:
+                tau_lateral: float = 1.0, body: bool = True) -> Prediction:
     """Interaction-aware prediction: every IDM road user follows its lane with highway-env's IDM.
 
     Each IDM vehicle (``OtherVehicle.idm`` set) integrates highway-env's ``IDMVehicle.acceleration`` along
@@ -351,6 +431,8 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         Ignore road users farther than this from the ego [m].
     tau_lateral : float
         See :func:`predict_vehicle` [s].
+    body : bool
+        See :func:`predict_vehicle` (False: mplib 0.4's centre-line course, for comparison).
 
     Returns
     -------
@@ -379,7 +461,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         xy_cs = np.empty((n, k, 2))
         h_cs = np.empty((n, k))
         for i, o in enumerate(kept):
-            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral)
+            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False)
         target = np.where(_yielders(state, kept, xy_cs, h_cs, times) & is_idm, 0.0, target)
     lead_a, off_a = _leaders(state, kept, use_target=False)
     lead_b, off_b = _leaders(state, kept, use_target=True)
@@ -421,7 +503,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     xy = np.empty((n, k, 2))
     heading = np.empty((n, k))
     for i, o in enumerate(kept):
-        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, dist=dist[i])
+        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, dist=dist[i], body=body)
     return Prediction(
         times=times, xy=xy, heading=heading, speed=v0,
         length=np.array([o.length for o in kept], dtype=np.float64),

@@ -256,6 +256,22 @@ def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | 
     return None if tuple(nxt) == tuple(index) else (nxt[0], nxt[1], int(nxt[2]))
 
 
+def _starts_beside(network: RoadNetwork, lane: AbstractLane, nxt: LaneIndex) -> bool:
+    """Whether lane ``nxt`` starts beside the end of ``lane`` (a lane change away), not ahead of it.
+
+    exit-v0's ramp starts level with the end of the rightmost lane, 4-16 m to the side of the others; the
+    roundabout's ring lanes start 5 m *ahead* of where its entries end (inside the ring), which is a
+    continuation.
+    """
+    end = float(lane.length)
+    d = network.get_lane(nxt).position(0.0, 0.0) - lane.position(end, 0.0)
+    h = float(lane.heading_at(end))
+    lon = float(d[0] * np.cos(h) + d[1] * np.sin(h))
+    lat = float(-d[0] * np.sin(h) + d[1] * np.cos(h))
+    half = 0.5 * float(lane.width_at(end))
+    return abs(lon) < half and abs(lat) > half
+
+
 def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
                     route: list[LaneIndex]) -> LaneIndex:
     """Return the ego's lane if its road is on the route, else the closest lane of a route road."""
@@ -274,7 +290,7 @@ def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: Float
 def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
                    route: Sequence[LaneIndex] | None, length_ahead: float, *, target_speed: float,
                    respect_speed_limit: bool, comfort_lat_acc: float, comfort_decel: float,
-                   spacing: float = 2.0, length_behind: float = 10.0) -> ReferencePath:
+                   spacing: float = 2.0, length_behind: float = 10.0, jumps: bool = False) -> ReferencePath:
     """Build the ego's reference path from its lane along its route.
 
     Parameters
@@ -301,6 +317,11 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
         Sample spacing [m].
     length_behind : float
         Path length kept behind the ego [m].
+    jumps : bool
+        Follow the route onto a next road that starts beside the lane's end (:func:`_starts_beside`: exit-v0's ramp
+        starts at the end of the rightmost lane). By default the path goes on along the lane instead: a path that
+        jumps sideways made the in-lane braking and emergency plans, which follow it, jump 16 m across five
+        lanes at the end of exit-v0's exit section (seed 80). :func:`route_lanes` paths pass True.
 
     Returns
     -------
@@ -342,6 +363,9 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
             road_ends = False
             break
         nxt = _next_lane(network, index, route_left, lane.position(end, 0.0))
+        if nxt is not None and not jumps and route_left is not None and _starts_beside(network, lane, nxt):
+            route_left = None  # the route leaves from another lane: go on along this one
+            nxt = _next_lane(network, index, None, lane.position(end, 0.0))
         if nxt is not None:
             turn = wrap_angle(lane_heading(network.get_lane(nxt), np.array(0.0)) - lane.heading_at(end))
             if abs(float(turn)) > np.pi / 2:  # a U-turn onto the opposite carriageway is not a continuation

@@ -148,7 +148,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         lanes_needed = route_lanes(state.road.network, chain)
         if lanes_needed is not None:  # e.g. exit-v0: the ramp starts at the end of the rightmost lane
             route_path = reference_path(state.road.network, lanes_needed[0], state.ego[:2], lanes_needed, reach,
-                                        target_speed=config.target_speed,
+                                        jumps=True, target_speed=config.target_speed,
                                         respect_speed_limit=config.respect_speed_limit,
                                         comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,

@@ -103,6 +103,31 @@ def test_reference_path_speed_profile():
     np.testing.assert_allclose(lat, 0.0, atol=1e-6)
 
 
+def test_reference_path_does_not_jump_to_a_route_road_beside_the_lane():
+    """exit-v0: the route's ramp starts at the end of the rightmost lane. The ego's path along lane 2 used to
+    continue on the ramp, 16 m to the side, and the braking and emergency plans that follow the path threw the ego
+    across five lanes at the end of the exit section (seed 80). Now it goes on along the lane; the route cost's path
+    (``jumps=True``) still ends on the ramp."""
+    from planner._road import route_lane_chain, route_lanes
+
+    env = _env("exit-v0")
+    net = env.unwrapped.road.network
+    route = [("1", "2", 2), ("2", "exit", None)]
+    pos = net.get_lane(("1", "2", 2)).position(80.0, 0.0)
+    kw = {"target_speed": 30.0, "respect_speed_limit": True, "comfort_lat_acc": 2.5, "comfort_decel": 2.0}
+    path = reference_path(net, ("1", "2", 2), pos, route, 120.0, **kw)
+    steps = np.hypot(*np.diff(path.points, axis=0).T)
+    assert np.max(steps) <= 2.0 + 1e-6  # sampled every 2 m, no jump
+    assert path.lane_indices[:2] == [("1", "2", 2), ("2", "3", 2)]
+    assert np.max(np.abs(path.points[:, 1] - pos[1])) < 1e-6  # straight on in the same lane
+    chain = route_lane_chain(net, ("1", "2", 2), pos, route)
+    needed = route_lanes(net, chain)
+    assert needed is not None and needed[-1][:2] == ("2", "exit")
+    route_path = reference_path(net, needed[0], pos, needed, 120.0, jumps=True, **kw)
+    assert route_path.lane_indices[-1][:2] == ("2", "exit")
+    env.close()
+
+
 # --- collision -----------------------------------------------------------------------------------
 def test_boxes_overlap_axis_aligned_analytic():
     half = np.array([2.5, 1.0])
@@ -155,6 +180,60 @@ def test_prediction_along_straight_lane():
     xy_s, h_s = predict_vehicle(net, static, times)
     np.testing.assert_allclose(xy_s, np.tile([50.0, 0.0], (times.size, 1)))
     np.testing.assert_allclose(h_s, 0.3)
+
+
+@pytest.mark.parametrize("speed", [5.0, 8.5])
+def test_prediction_of_a_turning_car_matches_highway_env(speed):
+    """A highway-env car turning on a 13 m arc (the intersection's left turns), simulated at 15 Hz: its body lags
+    its course by the bicycle model's slip angle asin(L / 2R) and it settles inside the arc. Predicting its
+    heading as the lane's course and its position on the centre line was up to 0.19 rad and 0.6 m off (what
+    let a left-turner's corner clip the ego at intersection-v0 seed 63)."""
+    from highway_env.road.lane import CircularLane
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.controller import ControlledVehicle
+
+    from planner._prediction import MAX_SLIP, body_heading, steady_offset
+    from planner._world import _other
+
+    net = RoadNetwork()
+    radius = 13.0
+    net.add_lane("a", "b", StraightLane([-60.0, -radius], [0.0, -radius]))
+    net.add_lane("b", "c", CircularLane([0.0, 0.0], radius, -np.pi / 2, 2.5 * np.pi, clockwise=True))
+    road = Road(network=net, np_random=np.random.default_rng(0))
+    car = ControlledVehicle(road, net.get_lane(("b", "c", 0)).position(2.0, 0.0), heading=0.0, speed=speed,
+                            target_lane_index=("b", "c", 0), target_speed=speed, route=[("b", "c", 0)])
+    road.vehicles.append(car)
+    dt = 1 / 15
+    for _ in range(60):  # 4 s: settle into the turn
+        road.act()
+        road.step(dt)
+    times = np.arange(0, 1.61, dt)
+    xy, heading = predict_vehicle(net, _other(car, static=False), times)
+    xy_cl, heading_cl = predict_vehicle(net, _other(car, static=False), times, body=False)
+    real_xy, real_h = [], []
+    for _ in range(times.size):
+        real_xy.append(car.position.copy())
+        real_h.append(car.heading)
+        road.act()
+        road.step(dt)
+    real_xy, real_h = np.array(real_xy), np.array(real_h)
+    d_h = np.abs((real_h - heading + np.pi) % (2 * np.pi) - np.pi)
+    d_h_cl = np.abs((real_h - heading_cl + np.pi) % (2 * np.pi) - np.pi)
+    radial = np.abs(np.hypot(*real_xy.T) - np.hypot(*xy.T))  # across the lane
+    beta = np.arcsin(2.5 / radius)
+    assert beta < MAX_SLIP
+    assert np.max(d_h_cl[5:]) > 0.1  # the centre-line course is off by most of the slip angle ...
+    # ... the body heading is not; what is left grows with time: riding inside the arc, the car turns at v / (R - |r|)
+    # and gains up to 5 % of the distance on the centre line's arc length (left to the longitudinal margins)
+    assert np.all(d_h < 0.005 + 0.04 * times)
+    assert np.max(radial) < 0.1  # where it drives across the lane (the centre line: 0.45-0.64 m off)
+    assert np.max(np.abs(np.hypot(*real_xy.T) - np.hypot(*xy_cl.T))) > 0.3  # the centre line is not where it drives
+    assert np.max(np.hypot(*(real_xy - xy).T)) < 0.06 * speed * times[-1] + 0.05
+    # the steady state in closed form: inside the arc (it turns left: r > 0), the body behind the course
+    r_ss = float(steady_offset(np.array(1.0 / radius), np.array(speed), 5.0))
+    assert r_ss > 0.3
+    assert float(np.hypot(*real_xy[-1])) == pytest.approx(radius - r_ss, abs=0.12)
+    np.testing.assert_allclose(body_heading(np.zeros(1), np.array([1.0 / radius]), 5.0), [-beta])
 
 
 def test_prediction_follows_curved_route():

@@ -191,6 +191,29 @@ def test_committed_ego_clears_the_junction(seed):
     assert not result.metrics["crashed"], result.metrics
 
 
+def test_left_turner_passing_the_ego_is_predicted_with_its_body_heading():
+    """intersection-v0 seed 63 (first seen on seeds 50-79, never used for tuning): the ego, creeping out of its
+    entry, drove on as a left-turner from the east passed in front of it, and the turner's corner hit it. Its
+    predicted box was turned by the lane's course; highway-env's bicycle turns its body 0.19 rad behind the course
+    on that arc and rides 0.5 m inside it, so the go plan's checked clearance (0.3 m) was not there."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(63)
+    assert not result.metrics["crashed"], result.metrics
+
+
+def test_exit_section_end_does_not_throw_the_ego_sideways():
+    """exit-v0 seed 80 (seeds 80-119, never used before): braking near the end of the exit section, the ego's
+    emergency plan followed a reference path that jumped onto the exit ramp 16 m to its side, the kinematic ego
+    moved 5.6 m sideways in 0.4 s and hit a car in lane 4. The path now goes on along the lane."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("exit-v0", "primitives", bundled_library()).run(80)
+    assert not result.metrics["crashed"], result.metrics
+
+
 def test_roundabout_entrant_merging_ahead_is_predicted_through_the_merge():
     """roundabout-v0 seed 12 (closed-loop benchmark): an entrant at 12 m/s merged into the ring just ahead of the
     ego. Its predicted path restarted at the ring lane's s = 0 when it left the entry lane, jumping 4-5 m over the

@@ -67,7 +67,7 @@ def test_exit_route_leads_to_the_exit_lane():
     import gymnasium as gym
 
     from planner import PlannerConfig, WorldState
-    from planner._road import route_lanes
+    from planner._road import route_lane_chain, route_lanes
     from planner._search import build_context
 
     env = gym.make("exit-v0")
@@ -78,9 +78,12 @@ def test_exit_route_leads_to_the_exit_lane():
     state = WorldState.from_env(env)
     assert state.route is not None and state.route[-1][:2] == ("2", "exit")
     ctx = build_context(state, PlannerConfig(), 8.0)
-    lanes = route_lanes(state.road.network, ctx.path.lane_indices)
+    chain = route_lane_chain(state.road.network, state.ego_lane_index, state.ego[:2], state.route)
+    lanes = route_lanes(state.road.network, chain)
     assert lanes is not None and lanes[-2] == ("1", "2", int(u.config["lanes_count"]))
     assert ctx.route_path is not ctx.path
+    assert ctx.route_path.lane_indices[-1][:2] == ("2", "exit")  # the route cost's path ends on the ramp ...
+    assert all(li[1] != "exit" for li in ctx.path.lane_indices)  # ... the ego's own path stays on its lane
     env.close()
 
 

@@ -1,0 +1,135 @@
+"""Prediction accuracy: the planner's IDM prediction of other road users against what highway-env then does.
+
+Drives seeded episodes with the primitive planner (``mplib.bundled_library()``, the scenario's preset) and,
+at every decision, predicts every other road user with :func:`planner._prediction.predict_idm` twice: with the
+model of highway-env's lane controller in curves (``body=True``, the planner's default: body heading behind
+the course by the bicycle's slip angle, lateral offset settling inside tight curves) and without it
+(``body=False``: mplib 0.4's centre-line course). Each prediction is compared with the same road user's
+state at later decisions (matched by object identity), at horizons of 0.4, 0.8 and 1.2 s.
+
+Reported per horizon, for road users turning (predicted |heading rate| ≥ 0.2 rad/s) and for the rest:
+sample count, |heading error| p50 / p95 [rad], |lateral error| p95 [m] (across the predicted heading) and
+|longitudinal error| p95 [m].
+
+Usage::
+
+    python benchmarks/bench_prediction.py --env intersection-v0 --seeds 0-11 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+
+HORIZONS = (0.4, 0.8, 1.2)  # [s]
+TURNING = 0.2  # [rad/s] predicted heading rate above which a road user counts as turning
+
+
+def _seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-", 1)
+        return list(range(int(a), int(b) + 1))
+    return [int(t) for t in text.split(",")]
+
+
+def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[tuple[float, ...]]]:
+    from mplib import bundled_library
+    from mplib._conventions import wrap_angle
+    from planner import PlannerConfig, PrimitivePlanner
+    from planner._prediction import predict_idm
+    from sim import TrajectoryDriver
+
+    cfg = PlannerConfig.for_env(env_id)
+    planner = PrimitivePlanner(bundled_library(), cfg)
+    driver = TrajectoryDriver(env_id)
+    rows: dict[bool, list[tuple[float, ...]]] = {True: [], False: []}
+    try:
+        for seed in seeds:
+            driver.reset(seed=seed)
+            planner.reset()
+            pending: list[tuple[float, dict[bool, dict[int, tuple[np.ndarray, np.ndarray]]]]] = []
+            while driver.time < duration - 1e-9:
+                state = driver.world_state()
+                road, ego = driver.unwrapped.road, driver.unwrapped.vehicle
+                by_pos = {(float(v.position[0]), float(v.position[1])): id(v) for v in road.vehicles if v is not ego}
+                ids = [by_pos.get((float(o.state[0]), float(o.state[1]))) for o in state.others]
+                now = {int(i): o.state for i, o in zip(ids, state.others, strict=True) if i is not None}
+                t = driver.time
+                for t0, preds in pending:  # score earlier predictions against where everyone is now
+                    k = int(round((t - t0) / cfg.dt))
+                    for body, table in preds.items():
+                        for vid, (xy, h) in table.items():
+                            if vid not in now or k >= h.shape[0]:
+                                continue
+                            lo, hi = max(k - 2, 0), min(k + 2, h.shape[0] - 1)
+                            rate = abs(float(h[hi] - h[lo])) / (cfg.dt * (hi - lo))
+                            st = now[vid]
+                            d = st[:2] - xy[k]
+                            c, s = np.cos(h[k]), np.sin(h[k])
+                            rows[body].append((k * cfg.dt, rate, abs(float(wrap_angle(st[2] - h[k]))),
+                                               abs(float(-d[0] * s + d[1] * c)), abs(float(d[0] * c + d[1] * s))))
+                times = np.arange(int(round(max(HORIZONS) / cfg.dt)) + 3) * cfg.dt
+                preds = {}
+                for body in (True, False):
+                    p = predict_idm(state, times, body=body)
+                    preds[body] = {int(i): (p.xy[j], p.heading[j]) for j, i in enumerate(ids) if i is not None}
+                pending = [(t0, pr) for t0, pr in pending if t - t0 < max(HORIZONS) + 1e-6] + [(t, preds)]
+                res = driver.follow(planner.plan(state), cfg.replan_period_s)
+                if res.crashed or res.terminated or res.truncated:
+                    break
+    finally:
+        driver.close()
+    return rows
+
+
+def _summary(rows: list[tuple[float, ...]]) -> dict[str, Any]:
+    a = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    out: dict[str, Any] = {}
+    for hz in HORIZONS:
+        for name, sel in (("turning", a[:, 1] >= TURNING), ("other", a[:, 1] < TURNING)):
+            m = (np.abs(a[:, 0] - hz) < 1e-6) & sel
+            if not np.any(m):
+                continue
+            out[f"{name}@{hz}s"] = {
+                "n": int(m.sum()),
+                "heading_p50_rad": round(float(np.percentile(a[m, 2], 50)), 4),
+                "heading_p95_rad": round(float(np.percentile(a[m, 2], 95)), 4),
+                "lateral_p95_m": round(float(np.percentile(a[m, 3], 95)), 3),
+                "longitudinal_p95_m": round(float(np.percentile(a[m, 4], 95)), 3),
+            }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="intersection-v0")
+    parser.add_argument("--seeds", default="0-11", help='"0-11" or "3,7,9"')
+    parser.add_argument("--duration", type=float, default=13.0, help="seconds per episode at most")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    warnings.filterwarnings("ignore")
+    t0 = time.perf_counter()
+    rows = _errors(args.env, _seeds(args.seeds), args.duration)
+    out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds,
+           "controller_model": _summary(rows[True]), "centre_line": _summary(rows[False]),
+           "wall_s": round(time.perf_counter() - t0, 1),
+           "machine": {"python": platform.python_version(), "processor": platform.machine()}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for model in ("controller_model", "centre_line"):
+            print(model)
+            for key, val in out[model].items():
+                print(f"  {key}: {val}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
