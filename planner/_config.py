@@ -119,9 +119,16 @@ class PlannerConfig:
         margin (1.5 s) and headway (0.4 s), five primitives at the root, stronger progress / speed weights
         (3.0 / 0.6) and speed goals capped at the reference speed (the lane limit; the defaults offer speed
         goals above it). Over seeds 0..99 (0 collisions) the mean ego speed on highway-fast-v0 rises from
-        27.74 to 28.19 m/s, and the ego spends less time above the 30 m/s limit. Every other scenario uses
-        the defaults, because the heavier progress/speed weights made the roundabout less human-like
-        (0.52 -> 0.76).
+        27.74 to 28.19 m/s, and the ego spends less time above the 30 m/s limit.
+
+        ``intersection-v0``: curve speeds from 4.0 m/s² of lateral acceleration (7.2 m/s on the 13 m left-turn
+        arcs, against 5.7 m/s at the default 2.5; highway-env's own traffic takes them at its 10 m/s limit,
+        7.7 m/s²) and a go profile at 3.0 m/s² (``IDMVehicle.COMFORT_ACC_MAX``): the shorter the time the ego
+        needs to clear the junction, the more gaps it accepts. Arrived 44% -> 54% on seeds 0-49 and 34% ->
+        46% on seeds 50-119, with no collision either way.
+
+        Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
+        less human-like (0.52 -> 0.76).
 
         Parameters
         ----------
@@ -135,6 +142,8 @@ class PlannerConfig:
         if env_id in ("highway-fast-v0", "highway-v0"):
             return cls(w_prior=0.0, w_jerk=0.005, ttc_margin_s=1.5, headway_s=0.4, max_primitives=5,
                        w_progress=3.0, w_speed=0.6, cap_speed_goals=True)
+        if env_id == "intersection-v0":
+            return cls(comfort_lat_acc=4.0, junction_accel=3.0)
         return cls()
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> PlannerConfig:

@@ -205,10 +205,12 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
             # waiting rather than creeping into the junction
             ctx.gate = gate = replace(gate, is_open=False)
-        elif path.s_ego + 0.5 * state.ego_length > gate.s_entry:
-            # inside the junction: standing in it is the worst outcome (crossing traffic does not yield to the
-            # ego and traffic behind it on other lanes does not see it), so clear it unless the go plan runs
-            # into a road user ahead of or beside the ego; those behind are left to brake for it
+        else:
+            # inside the junction, or committed to it (it can no longer stop at the line): standing in it is the
+            # worst outcome (crossing traffic does not yield to the ego and traffic behind it on other lanes does
+            # not see it), so clear it unless the go plan runs into a road user ahead of or beside the ego; those
+            # behind are left to brake for it. A committed ego left to the search used to creep in at 2 m/s and
+            # stop inside (intersection-v0 seed 103, rear-ended by a right-turner from its own entry)
             heading = float(state.ego[2])
             rel = prediction.xy[:, 0] - state.ego[None, :2]
             behind = rel @ np.array([math.cos(heading), math.sin(heading)]) < 0.0

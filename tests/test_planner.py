@@ -60,12 +60,15 @@ def test_config_rejects_bad_values(kwargs):
 
 
 def test_config_for_env_presets():
-    """The highways have their own preset; every other scenario gets the defaults."""
+    """The highways and the intersection have their own presets; every other scenario gets the defaults."""
     fast = PlannerConfig.for_env("highway-fast-v0")
     assert fast.cap_speed_goals and fast.w_prior == 0.0 and fast.max_primitives == 5
     assert fast.w_progress == 3.0 and fast.w_speed == 0.6
     assert PlannerConfig.for_env("highway-v0") == fast
-    for env_id in ("merge-v0", "roundabout-v0", "intersection-v0"):
+    junction = PlannerConfig.for_env("intersection-v0")
+    assert (junction.comfort_lat_acc, junction.junction_accel) == (4.0, 3.0)
+    assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0)
+    for env_id in ("merge-v0", "roundabout-v0", "exit-v0"):
         assert PlannerConfig.for_env(env_id) == PlannerConfig()
 
 

@@ -178,12 +178,14 @@ def test_open_gate_on_an_empty_junction_goes_at_once(toy):
     env.close()
 
 
-@pytest.mark.parametrize("seed", [23, 25])
+@pytest.mark.parametrize("seed", [23, 25, 103])
 def test_committed_ego_clears_the_junction(seed):
     """intersection-v0 seeds 23 and 25 (seeds of the closed-loop benchmark): the ego used to brake past the stop
     line into the junction (the braking fallback ignored the line), then stop inside it when its go plan failed
     against road users behind it, and be rear-ended by a car from its own entry that does not see it. Now it
-    stops before the line, and once inside it drives on."""
+    stops before the line, and once inside it drives on. Seed 103 (seeds 80-119): the ego could no longer stop at
+    the line, its go plan failed only the RSS check against crossing traffic 30 m away, and the search crept into
+    the junction at 2 m/s and stopped there; a committed ego now drives on as one inside does."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
