@@ -174,7 +174,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         probe = np.unique(np.linspace(0, n - 1, 5).round().astype(np.intp))
         e_xy = traj[:, probe, 1:3]  # (B, p, 2)
         o_xy0 = pred_xy[:, k_index[:, probe]]  # (N, B, p, 2)
-        gap = np.sqrt(np.sum((o_xy0 - e_xy[None]) ** 2, axis=-1))
+        g_xy = o_xy0 - e_xy[None]
+        gap = np.sqrt(g_xy[..., 0] ** 2 + g_xy[..., 1] ** 2)
         step = (np.max(np.diff(probe)) if probe.shape[0] > 1 else 1) * dt
         v_ego = float(np.max(traj[..., 4]))
         v_max = v_ego + float(np.max(pred_speed))
@@ -232,7 +233,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     half_l = pred_half[None, :, None, 0] + margin_long + margin_growth * t_abs
     half_w = np.broadcast_to(pred_half[None, :, None, 1] + margin_lat, half_l.shape)
     d = o_xy - ex_xy
-    dist2 = np.sum(d**2, axis=-1)
+    dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     reach = np.hypot(half_l, half_w) + float(np.hypot(*ego_half))
     close = (dist2 <= reach**2) & sub_valid[:, None, :] & ~ex
     collides = np.zeros(b, dtype=bool)
@@ -244,7 +245,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         collides[ib[hit]] = True
     if rss is not None:
         collides |= _rss_violations(d, o_h, ex_h, ex_v, ex_a, kk, sub_valid, ex, pred_speed, pred_speed_t,
-                                    pred_half, ego_half, pred_crashed, margin_lat, rss, rss_allow, dt)
+                                    pred_half, ego_half, pred_crashed, margin_lat, rss, rss_allow, dt,
+                                    dist2=dist2, pred_heading=pred_heading)
     # time-to-collision and time gap in the ego frame, for road users in the ego's path
     c, s = np.cos(ex_h), np.sin(ex_h)
     lon = d[..., 0] * c + d[..., 1] * s
@@ -279,13 +281,15 @@ def _rss_violations(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v: Floa
                     kk: NDArray[np.intp], sub_valid: BoolArray, ex: BoolArray, pred_speed: FloatArray,
                     pred_speed_t: FloatArray | None, pred_half: FloatArray, ego_half: FloatArray,
                     pred_crashed: BoolArray | None, margin_lat: float, rss: RSSParams,
-                    allow: FloatArray | None = None, dt: float = 0.1) -> BoolArray:
+                    allow: FloatArray | None = None, dt: float = 0.1, *, dist2: FloatArray | None = None,
+                    pred_heading: FloatArray | None = None) -> BoolArray:
     """Edges (B,) that break the RSS safe distance at some checked sample (see :mod:`planner._safety`).
 
     Longitudinal and lateral positions are measured in each road user's own frame (its heading is its lane's
     heading, up to its own lane change), not the ego's: during a lane change the ego's heading is tilted, and in
     the ego's frame a vehicle far ahead in the next lane would look like a leader. The ego's box projects onto
-    that frame with its tilt.
+    that frame with its tilt. ``dist2`` (the squared distances of ``d``) and ``pred_heading`` (the road users'
+    headings on the prediction grid, of which ``o_h`` is gathered) only save recomputing trigonometry.
     """
     b = d.shape[0]
     out = np.zeros(b, dtype=bool)
@@ -296,12 +300,17 @@ def _rss_violations(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v: Floa
     reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
                 v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
         + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
-    dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
+    if dist2 is None:
+        dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     ib, io, it = np.nonzero((dist2 <= reach * reach) & sub_valid[:, None, :] & ~ex)
     if ib.size == 0:
         return out
     oh = o_h[ib, io, it]
-    co, so = np.cos(oh), np.sin(oh)
+    if pred_heading is not None:  # cos / sin on the (N, K) grid, then gathered: the triples repeat them
+        kq = kk[ib, it]
+        co, so = np.cos(pred_heading)[io, kq], np.sin(pred_heading)[io, kq]
+    else:
+        co, so = np.cos(oh), np.sin(oh)
     dx, dy = d[ib, io, it, 0], d[ib, io, it, 1]
     lon_all = -(dx * co + dy * so)  # ego centre ahead (> 0) or behind (< 0) the road user's, along its heading
     lat_o = -(-dx * so + dy * co)

@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
@@ -138,7 +139,14 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))
     s0, r0 = float(s0_arr), float(r0_arr)
     s = s0 + dist
-    speed = np.maximum(np.gradient(dist, times), 0.0) if k > 1 else np.full(k, v)
+    travel: FloatArray = dist
+    speed_cache: list[FloatArray] = []
+
+    def speed_at(sel: NDArray[np.bool_] | slice) -> FloatArray:
+        if not speed_cache:  # only needed on curved lanes
+            speed_cache.append(np.maximum(np.gradient(travel, times), 0.0) if k > 1 else np.full(k, v))
+        return speed_cache[0][sel]
+
     r = np.zeros(k)
     dr_ds = np.zeros(k)
     xy = np.empty((k, 2))
@@ -149,10 +157,13 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     remaining = np.ones(k, dtype=bool)
     kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
 
-    def settle(lane_: object, local_: FloatArray, t_: FloatArray, v_: FloatArray) -> tuple[FloatArray, ...]:
+    def settle(lane_: object, local_: FloatArray, t_: FloatArray, sel: NDArray[np.bool_] | None,
+               v_end: float = 0.0) -> tuple[FloatArray, ...]:
         """Offset, its slope along the lane and the lane curvature on the current lane at some samples."""
-        kap = _lane_curvature(lane_, local_) if body else np.zeros(local_.shape)
-        r_ss = steady_offset(kap, v_, float(other.length)) if body else 0.0
+        curved = body and not isinstance(lane_, StraightLane)
+        kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
+        r_ss = steady_offset(kap, speed_at(sel) if sel is not None else np.array([v_end]),
+                             float(other.length)) if curved else 0.0
         dec = np.exp(-(t_ - t_start) / tau_lateral)
         return r_ss + (r_amp - r_ss) * dec, -(r_amp - r_ss) * dec / (tau_lateral * max(v, 1e-3)), kap
 
@@ -160,7 +171,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         local = s - offset
         on = remaining & (local <= lane.length)
         if np.any(on):
-            r[on], dr_ds[on], kappa[on] = settle(lane, local[on], times[on], speed[on])
+            r[on], dr_ds[on], kappa[on] = settle(lane, local[on], times[on], on)
             xy[on] = lane_position(lane, local[on], r[on])
             head[on] = lane_heading(lane, local[on]) + np.arctan(dr_ds[on])
             remaining &= ~on
@@ -182,9 +193,9 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
         s_switch = offset + float(lane.length)
         t_switch = float(np.interp(s_switch, s, times))
-        v_switch = float(np.interp(s_switch, s, speed))
-        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]),
-                                np.array([v_switch]))[0][0])
+        v_switch = float(np.interp(s_switch, s, speed_at(slice(None)))) \
+            if body and not isinstance(lane, StraightLane) else 0.0
+        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]), None, v_switch)[0][0])
         end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
         index = nxt
         lane = network.get_lane(index)
@@ -199,7 +210,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     # continuity with the measured pose at t = 0 (lane approximation error fades over 1 s)
     fade = np.exp(-times / 1.0)[:, None]
     xy = xy + fade * (np.array([x, y]) - xy[0])
-    if body:
+    if body and np.any(kappa):
         head = body_heading(head, kappa, float(other.length))
     return xy, head
 
@@ -490,7 +501,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
         d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
         inter = np.where(has, free - a_c * (d_star / gap) ** 2, np.inf)
-        acc = np.clip(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max, acc_max)
+        acc = np.minimum(np.maximum(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max), acc_max)
         acc = np.where(crash_col, -v, np.where(idm_col, acc, 0.0))
         dist_g[:n, q:q + 1] = dist_g[:n, q - 1:q] + v * IDM_STEP + 0.5 * acc * IDM_STEP**2
         speed_g[:n, q:q + 1] = np.maximum(v + acc * IDM_STEP, 0.0)

@@ -211,12 +211,13 @@ class ReferencePath:
         best_s = np.zeros(xy.shape[0])
         best_lat = np.zeros(xy.shape[0])
         best_d = np.full(xy.shape[0], np.inf)
-        for cand in (np.clip(k - 1, 0, n_seg - 1), np.clip(k, 0, n_seg - 1)):  # the two segments at the vertex
+        # the two segments at the vertex (np.minimum / np.maximum: np.clip's call overhead showed in the profile)
+        for cand in (np.minimum(np.maximum(k - 1, 0), n_seg - 1), np.minimum(k, n_seg - 1)):
             a = pts[cand]
             seg = pts[cand + 1] - a
             seg_len2 = np.maximum(np.sum(seg**2, axis=1), 1e-12)
             d = xy - a
-            u = np.clip(np.sum(d * seg, axis=1) / seg_len2, 0.0, 1.0)
+            u = np.minimum(np.maximum((d[:, 0] * seg[:, 0] + d[:, 1] * seg[:, 1]) / seg_len2, 0.0), 1.0)
             foot = a + u[:, None] * seg
             dist = np.hypot(*(xy - foot).T)
             cross = seg[:, 0] * d[:, 1] - seg[:, 1] * d[:, 0]

@@ -750,7 +750,7 @@ class PrimitivePlanner:
             width = float(lane.width_at(0.0))  # type: ignore[attr-defined]
             inside = (s >= -lane.VEHICLE_LENGTH) & (s < length + lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
             on_road[sel] |= inside & (np.abs(r) <= width / 2 + margin)
-            herr = wrap_angle(theta[sel] - lane_heading(lane, np.clip(s, 0.0, length)))
+            herr = wrap_angle(theta[sel] - lane_heading(lane, np.minimum(np.maximum(s, 0.0), length)))
             score = np.where(inside, np.abs(r) + 5.0 * np.abs(herr), np.inf)
             better = score < best[sel]
             upd = sel[better]
@@ -896,7 +896,7 @@ class PrimitivePlanner:
                 centre = lane_position(lane, s_q, 0.0)  # (D, 2)
                 dy = (centre - xy) @ normal
                 out.append(h_l)
-                out.append(h_l + np.clip(dy / (v * durs), -0.2, 0.2))
+                out.append(h_l + np.minimum(np.maximum(dy / (v * durs), -0.2), 0.2))
         table = np.stack(out, axis=1)  # (D, n_targets)
         return {float(T): table[q] for q, T in enumerate(durs)}
 
@@ -930,19 +930,23 @@ class PrimitivePlanner:
                 prim = self._prims[m]
                 base_h = self._head_grid[m] if root else np.zeros(0)
                 base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
+                h_lo, h_hi = float(prim.goal_min[0]), float(prim.goal_max[0])
+                s_lo, s_hi = float(prim.goal_min[1]), float(prim.goal_max[1])
                 for T in durs.tolist():
-                    heads = np.clip(np.concatenate([base_h, targets[T]]), prim.goal_min[0], prim.goal_max[0])
+                    # (np.minimum(np.maximum(...)) is np.clip without its per-call overhead, which showed in the
+                    # profile: this loop runs ~20 times per plan)
+                    heads = np.minimum(np.maximum(np.concatenate([base_h, targets[T]]), h_lo), h_hi)
                     speeds = np.maximum(np.append(base_s, v_ref[T]), -v)
                     if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
                         speeds = np.minimum(speeds, max(v_ref[T], 0.0))
-                    speeds = np.clip(speeds, prim.goal_min[1], prim.goal_max[1])
-                    gh, gs = np.meshgrid(heads, speeds, indexing="ij")
-                    block = np.empty((gh.size, 6))
+                    speeds = np.minimum(np.maximum(speeds, s_lo), s_hi)
+                    n_h, n_s = heads.shape[0], speeds.shape[0]
+                    block = np.empty((n_h * n_s, 6))
                     block[:, 0] = pi
                     block[:, 1] = m
                     block[:, 2] = T
-                    block[:, 3] = gh.ravel()
-                    block[:, 4] = gs.ravel()
+                    block[:, 3] = np.repeat(heads, n_s)  # the (heading, speed) grid, heading-major
+                    block[:, 4] = np.tile(speeds, n_h)
                     block[:, 5] = -logp[m]
                     rows.append(block)
         table = np.concatenate(rows)
