@@ -23,7 +23,9 @@ Rule, evaluated at each decision while the ego's front is before the junction en
    drives on).
 
 The planner (:func:`planner._search.build_context`) adds a second condition before the line: the go
-profile must also pass the search's own collision check over the planning horizon.
+profile must also pass the search's own collision check over the planning horizon. Once the ego is committed
+(rule 4) or inside the junction, it follows the go profile unless that overlaps a road user ahead of or beside it:
+left to the search, it would creep in and stop where crossing traffic does not yield to it.
 
 Road users standing still (``v < 0.5`` m/s, for instance those yielding at their own stop lines) are
 predicted to stay, so a queue on a side road does not block the gate.

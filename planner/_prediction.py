@@ -430,7 +430,9 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle
     entering the lane, a leader on the next lane segment); the ego's own future motion (followers see it at
     constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env
-    re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes.
+    re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes; in curves
+    (see :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length
+    a car gains riding inside a curve (up to 5 %).
 
     Parameters
     ----------
