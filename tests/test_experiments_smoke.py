@@ -1,4 +1,5 @@
-"""Smoke tests of experiments/segmentation_table.py and benchmarks/bench_learn.py on small subsets of real data."""
+"""Smoke tests of experiments/segmentation_table.py and benchmarks/bench_learn.py on small subsets of real data,
+and of benchmarks/bench_prediction.py on one intersection episode."""
 
 from __future__ import annotations
 
@@ -164,3 +165,18 @@ def test_run_learn_measures_one_child(bundled, bench, tmp_path: Path) -> None:
     assert 30.0 < res["peak_rss_mib"] < 4096.0  # an interpreter with numpy, far from the whole machine
     assert 0.0 < res["learn_seconds"] < res["seconds"]
     assert 0 <= res["n2"] <= res["n1"]
+
+
+# ------------------------------------------------------------------------------------------------ prediction
+def test_bench_prediction_scores_the_controller_model_against_the_centre_line() -> None:
+    """benchmarks/bench_prediction.py on one intersection episode: every road user is matched at later decisions,
+    and turning road users' headings are predicted better with highway-env's controller modelled than with the
+    centre-line course (the comparison the README quotes over 12 seeds)."""
+    bench_pred = _load("benchmarks/bench_prediction.py", "_smoke_bench_prediction")
+    rows = bench_pred._errors("intersection-v0", [0], 13.0)
+    model, centre = bench_pred._summary(rows[True]), bench_pred._summary(rows[False])
+    assert set(model) == set(centre) and "other@0.4s" in model
+    for key in ("turning@0.4s", "turning@0.8s"):
+        assert model[key]["n"] >= 5
+        assert model[key]["heading_p50_rad"] < 0.7 * centre[key]["heading_p50_rad"]
+        assert model[key]["lateral_p95_m"] < centre[key]["lateral_p95_m"]
