@@ -39,6 +39,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
+from mplib import wrap_angle
 from planner._collision import boxes_overlap
 from planner._road import _next_lane, lane_heading, lane_local, lane_position
 from planner._world import OtherVehicle, WorldState
@@ -158,12 +159,14 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
 
     def settle(lane_: object, local_: FloatArray, t_: FloatArray, sel: NDArray[np.bool_] | None,
-               v_end: float = 0.0) -> tuple[FloatArray, ...]:
-        """Offset, its slope along the lane and the lane curvature on the current lane at some samples."""
+               s_at: float = 0.0) -> tuple[FloatArray, ...]:
+        """Offset, slope along the lane and lane curvature at ``sel``, or (None) the point at arc length ``s_at``."""
         curved = body and not isinstance(lane_, StraightLane)
         kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
-        r_ss = steady_offset(kap, speed_at(sel) if sel is not None else np.array([v_end]),
-                             float(other.length)) if curved else 0.0
+        r_ss: FloatArray | float = 0.0
+        if curved:  # the speeds are only needed on curved lanes
+            v_ = speed_at(sel) if sel is not None else np.array([float(np.interp(s_at, s, speed_at(slice(None))))])
+            r_ss = steady_offset(kap, v_, float(other.length))
         dec = np.exp(-(t_ - t_start) / tau_lateral)
         return r_ss + (r_amp - r_ss) * dec, -(r_amp - r_ss) * dec / (tau_lateral * max(v, 1e-3)), kap
 
@@ -193,9 +196,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
         s_switch = offset + float(lane.length)
         t_switch = float(np.interp(s_switch, s, times))
-        v_switch = float(np.interp(s_switch, s, speed_at(slice(None)))) \
-            if body and not isinstance(lane, StraightLane) else 0.0
-        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]), None, v_switch)[0][0])
+        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]), None, s_switch)[0][0])
         end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
         index = nxt
         lane = network.get_lane(index)
@@ -213,10 +214,6 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     if body and np.any(kappa):
         head = body_heading(head, kappa, float(other.length))
     return xy, head
-
-
-def _wrap(a: float | FloatArray) -> FloatArray:
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatArray:
@@ -242,8 +239,7 @@ def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatA
     ndarray of shape (K,)
         Headings [rad]; ``|β|`` is capped at :data:`MAX_SLIP` (highway-env's steering limit).
     """
-    beta = np.arcsin(np.clip(0.5 * length * kappa, -1.0, 1.0))
-    return course - np.clip(beta, -MAX_SLIP, MAX_SLIP)
+    return course - np.clip(_slip(kappa, length), -MAX_SLIP, MAX_SLIP)
 
 
 #: [rad] largest slip angle of highway-env's bicycle: atan(tan(MAX_STEERING_ANGLE = π/3) / 2)
@@ -261,9 +257,13 @@ def steady_offset(kappa: FloatArray, speed: FloatArray, length: float) -> FloatA
     So a car rides inside a tight low-speed curve (0.45 m at 5 m/s, 0.64 m at 8.5 m/s on the intersection's
     13 m arcs) and outside a wide fast one.
     """
-    beta = np.arcsin(np.clip(0.5 * length * kappa, -1.0, 1.0))
-    aim = np.clip(speed * kappa * (_TAU_HEADING - _TAU_PURSUIT) - beta, -0.25 * np.pi, 0.25 * np.pi)
+    aim = np.clip(speed * kappa * (_TAU_HEADING - _TAU_PURSUIT) - _slip(kappa, length), -0.25 * np.pi, 0.25 * np.pi)
     return -_TAU_LATERAL * np.maximum(speed, 0.0) * np.sin(aim)
+
+
+def _slip(kappa: FloatArray, length: float) -> FloatArray:
+    """Slip angle ``asin(κ L / 2)`` of highway-env's bicycle on a path of curvature ``κ`` [rad] (uncapped)."""
+    return np.arcsin(np.clip(0.5 * length * kappa, -1.0, 1.0))
 
 
 #: highway-env 1.12's ControlledVehicle controller time constants [s]: TAU_HEADING, TAU_PURSUIT, TAU_LATERAL
@@ -272,7 +272,7 @@ _TAU_HEADING, _TAU_PURSUIT, _TAU_LATERAL = 0.2, 0.1, 0.6
 
 def _lane_curvature(lane: object, s: FloatArray) -> FloatArray:
     """Curvature of a lane's centre line at arc lengths ``s`` [1/m] (central difference over 1 m)."""
-    return _wrap(lane_heading(lane, s + 0.5) - lane_heading(lane, s - 0.5)) / 1.0
+    return wrap_angle(lane_heading(lane, s + 0.5) - lane_heading(lane, s - 0.5)) / 1.0
 
 
 def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: float | None = None,
