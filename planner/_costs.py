@@ -281,15 +281,15 @@ def _rss_violations(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v: Floa
                     kk: NDArray[np.intp], sub_valid: BoolArray, ex: BoolArray, pred_speed: FloatArray,
                     pred_speed_t: FloatArray | None, pred_half: FloatArray, ego_half: FloatArray,
                     pred_crashed: BoolArray | None, margin_lat: float, rss: RSSParams,
-                    allow: FloatArray | None = None, dt: float = 0.1, *, dist2: FloatArray | None = None,
-                    pred_heading: FloatArray | None = None) -> BoolArray:
+                    allow: FloatArray | None, dt: float, *, dist2: FloatArray, pred_heading: FloatArray
+                    ) -> BoolArray:
     """Edges (B,) that break the RSS safe distance at some checked sample (see :mod:`planner._safety`).
 
     Longitudinal and lateral positions are measured in each road user's own frame (its heading is its lane's
     heading, up to its own lane change), not the ego's: during a lane change the ego's heading is tilted, and in
     the ego's frame a vehicle far ahead in the next lane would look like a leader. The ego's box projects onto
-    that frame with its tilt. ``dist2`` (the squared distances of ``d``) and ``pred_heading`` (the road users'
-    headings on the prediction grid, of which ``o_h`` is gathered) only save recomputing trigonometry.
+    that frame with its tilt. ``dist2`` is the squared length of ``d``; ``pred_heading`` the road users' headings
+    on the prediction grid (``o_h`` is gathered from it), whose cos / sin are taken once and gathered.
     """
     b = d.shape[0]
     out = np.zeros(b, dtype=bool)
@@ -300,17 +300,12 @@ def _rss_violations(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v: Floa
     reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
                 v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
         + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
-    if dist2 is None:
-        dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     ib, io, it = np.nonzero((dist2 <= reach * reach) & sub_valid[:, None, :] & ~ex)
     if ib.size == 0:
         return out
     oh = o_h[ib, io, it]
-    if pred_heading is not None:  # cos / sin on the (N, K) grid, then gathered: the triples repeat them
-        kq = kk[ib, it]
-        co, so = np.cos(pred_heading)[io, kq], np.sin(pred_heading)[io, kq]
-    else:
-        co, so = np.cos(oh), np.sin(oh)
+    kq = kk[ib, it]  # cos / sin on the (N, K) grid, then gathered: the triples repeat them
+    co, so = np.cos(pred_heading)[io, kq], np.sin(pred_heading)[io, kq]
     dx, dy = d[ib, io, it, 0], d[ib, io, it, 1]
     lon_all = -(dx * co + dy * so)  # ego centre ahead (> 0) or behind (< 0) the road user's, along its heading
     lat_o = -(-dx * so + dy * co)
