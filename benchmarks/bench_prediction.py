@@ -32,13 +32,6 @@ HORIZONS = (0.4, 0.8, 1.2)  # [s]
 TURNING = 0.2  # [rad/s] predicted heading rate above which a road user counts as turning
 
 
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-", 1)
-        return list(range(int(a), int(b) + 1))
-    return [int(t) for t in text.split(",")]
-
-
 def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[tuple[float, ...]]]:
     from mplib import bundled_library
     from mplib._conventions import wrap_angle
@@ -110,13 +103,16 @@ def _summary(rows: list[tuple[float, ...]]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="intersection-v0")
-    parser.add_argument("--seeds", default="0-11", help='"0-11" or "3,7,9"')
+    parser.add_argument("--seeds", default="0-11", help='"0-11", "12" (= 0-11) or "3,7,9"')
     parser.add_argument("--duration", type=float, default=13.0, help="seconds per episode at most")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     warnings.filterwarnings("ignore")
+    # the benchmarks' seed syntax; run as a script, this folder is on the path
+    from bench_closed_loop import parse_seeds
+
     t0 = time.perf_counter()
-    rows = _errors(args.env, _seeds(args.seeds), args.duration)
+    rows = _errors(args.env, parse_seeds(args.seeds), args.duration)
     out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds,
            "controller_model": _summary(rows[True]), "centre_line": _summary(rows[False]),
            "wall_s": round(time.perf_counter() - t0, 1),
