@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from highway_env.road.lane import StraightLane
 from highway_env.road.road import RoadNetwork
@@ -275,6 +276,15 @@ def _lane_curvature(lane: object, s: FloatArray) -> FloatArray:
     return wrap_angle(lane_heading(lane, s + 0.5) - lane_heading(lane, s - 0.5)) / 1.0
 
 
+def _in_range(state: WorldState, max_range: float | None) -> list[OtherVehicle]:
+    """Return the road users within ``max_range`` of the ego (all of them for None), in ``state.others`` order."""
+    if max_range is None or not state.others:
+        return list(state.others)
+    d = np.array([o.state[:2] for o in state.others]) - state.ego[None, :2]
+    near = np.hypot(d[:, 0], d[:, 1]) <= max_range
+    return [o for o, ok in zip(state.others, near.tolist(), strict=True) if ok]
+
+
 def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: float | None = None,
                            tau_lateral: float = 1.0, body: bool = True) -> Prediction:
     """Predict every other road user of a snapshot.
@@ -299,8 +309,7 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
     """
     times = np.asarray(times, dtype=np.float64)
     network = state.road.network
-    kept = [o for o in state.others
-            if max_range is None or float(np.hypot(*(o.state[:2] - state.ego[:2]))) <= max_range]
+    kept = _in_range(state, max_range)
     n, k = len(kept), times.shape[0]
     xy = np.empty((n, k, 2))
     heading = np.empty((n, k))
@@ -322,6 +331,53 @@ IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0,
 
 
 IDM_STEP = 0.25  # [s] integration step of the IDM prediction
+
+
+
+@numba.njit(cache=True)
+def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: NDArray[np.bool_], off: FloatArray,
+                   params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray, is_idm: NDArray[np.bool_],
+                   crashed: NDArray[np.bool_], n_q: int, step: float, step2: float
+                   ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled (covered through predict_idm)
+    """Integrate IDM: travelled distance and speed (N + 1, n_q + 1) on the ``step`` grid; row N is the ego.
+
+    Every road user moves from the previous column's values (a simultaneous update), with the same floating-point
+    operations, in the same order, as the array version that this loop replaced (bit-identical predictions); it
+    saves the ~15 small-array calls per step that dominated the prediction's cost.
+    """
+    n = v0.shape[0]
+    dist = np.zeros((n + 1, n_q + 1))
+    speed = np.zeros((n + 1, n_q + 1))
+    for q in range(n_q + 1):
+        speed[n, q] = v_ego
+        dist[n, q] = v_ego * (q * step)
+    for i in range(n):
+        speed[i, 0] = v0[i]
+    for q in range(1, n_q + 1):
+        for i in range(n):
+            acc_max, a_c = params[i, 0], params[i, 1]
+            d0, t_w, delta = params[i, 3], params[i, 4], params[i, 5]
+            v = speed[i, q - 1]
+            free = a_c * (1.0 - (v / tgt[i]) ** delta)
+            inter = np.inf
+            for c in range(2):
+                if has[i, c]:
+                    j = lead[i, c]
+                    gap = off[i, c] + dist[j, q - 1] - dist[i, q - 1]
+                    if abs(gap) < 1e-9:
+                        gap = 1e-9
+                    d_star = d0 + v * t_w + v * (v - speed[j, q - 1]) / (2.0 * sqrt_ab[i])
+                    r = d_star / gap
+                    inter = min(inter, free - a_c * (r * r))
+            acc = min(max(min(free, inter), -acc_max), acc_max)
+            if crashed[i]:
+                acc = -v
+            elif not is_idm[i]:
+                acc = 0.0
+            d_new = dist[i, q - 1] + v * step + 0.5 * acc * step2
+            speed[i, q] = max(v + acc * step, 0.0)
+            dist[i, q] = max(d_new, dist[i, q - 1])  # a vehicle that stops within the step does not roll back
+    return dist, speed
 
 
 def _leaders(state: WorldState, kept: list[OtherVehicle], use_target: bool
@@ -456,8 +512,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
 
     times = np.asarray(times, dtype=np.float64)
     network = state.road.network
-    kept = [o for o in state.others
-            if max_range is None or float(np.hypot(*(o.state[:2] - state.ego[:2]))) <= max_range]
+    kept = _in_range(state, max_range)
     n, k = len(kept), times.shape[0]
     v0 = np.array([max(float(o.state[3]), 0.0) if not o.static else 0.0 for o in kept], dtype=np.float64)
     params = np.array([o.idm if o.idm is not None else IDM_DEFAULTS for o in kept], dtype=np.float64).reshape(n, 6)
@@ -482,33 +537,13 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     has = lead >= 0
     lead = np.where(has, lead, n)
     off = np.where(has, np.column_stack([off_a, off_b]), 1.0)
-    acc_max, a_c, b_c, d0, t_w, delta = (c[:, None] for c in params.T)
-    sqrt_ab = np.sqrt(np.maximum(-a_c * b_c, 1e-9))
-    tgt = np.maximum(np.abs(target), 1e-9)[:, None]
-    # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: the loop over steps is the
-    # cost, and IDM's response to a leader is smooth on that scale
+    sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
+    tgt = np.maximum(np.abs(target), 1e-9)
+    # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: IDM's response to a leader is
+    # smooth on that scale
     n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
-    grid = np.arange(n_q + 1) * IDM_STEP
-    dist_g = np.zeros((n + 1, n_q + 1))  # row n: the ego, constant speed
-    speed_g = np.zeros((n + 1, n_q + 1))
-    v_ego = max(float(state.ego[3]), 0.0)
-    speed_g[n] = v_ego
-    dist_g[n] = v_ego * grid
-    speed_g[:n, 0] = v0
-    idm_col, crash_col = is_idm[:, None], crashed[:, None]
-    for q in range(1, n_q + 1):
-        v = speed_g[:n, q - 1:q]  # (N, 1)
-        free = a_c * (1.0 - (v / tgt) ** delta)
-        gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
-        gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
-        d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
-        inter = np.where(has, free - a_c * (d_star / gap) ** 2, np.inf)
-        acc = np.minimum(np.maximum(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max), acc_max)
-        acc = np.where(crash_col, -v, np.where(idm_col, acc, 0.0))
-        dist_g[:n, q:q + 1] = dist_g[:n, q - 1:q] + v * IDM_STEP + 0.5 * acc * IDM_STEP**2
-        speed_g[:n, q:q + 1] = np.maximum(v + acc * IDM_STEP, 0.0)
-        # a vehicle that stops within the step does not roll back
-        dist_g[:n, q:q + 1] = np.maximum(dist_g[:n, q:q + 1], dist_g[:n, q - 1:q])
+    dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, params, tgt, sqrt_ab,
+                                     is_idm, crashed, n_q, IDM_STEP, IDM_STEP**2)
     j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
     w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
     dist = dist_g[:n, j] * (1.0 - w) + dist_g[:n, j + 1] * w

@@ -84,6 +84,54 @@ def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
     assert pred.speed_t[0, 1] == pytest.approx(20.0 + 0.25 * 3.0 * (1 - (20.0 / 30.0) ** 4))
 
 
+def _integrate_idm_arrays(v0, v_ego, lead, has, off, params, tgt, sqrt_ab, is_idm, crashed, n_q, step):
+    """The array form of the IDM integration (mplib 0.5's loop body), the reference of the compiled loop."""
+    n = v0.shape[0]
+    acc_max, a_c, _, d0, t_w, delta = (c[:, None] for c in params.T)
+    sqrt_ab, tgt = sqrt_ab[:, None], tgt[:, None]
+    grid = np.arange(n_q + 1) * step
+    dist_g, speed_g = np.zeros((n + 1, n_q + 1)), np.zeros((n + 1, n_q + 1))
+    speed_g[n], dist_g[n] = v_ego, v_ego * grid
+    speed_g[:n, 0] = v0
+    for q in range(1, n_q + 1):
+        v = speed_g[:n, q - 1:q]
+        free = a_c * (1.0 - (v / tgt) ** delta)
+        gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
+        gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
+        d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
+        inter = np.where(has, free - a_c * (d_star / gap) ** 2, np.inf)
+        acc = np.minimum(np.maximum(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max), acc_max)
+        acc = np.where(crashed[:, None], -v, np.where(is_idm[:, None], acc, 0.0))
+        dist_g[:n, q:q + 1] = dist_g[:n, q - 1:q] + v * step + 0.5 * acc * step**2
+        speed_g[:n, q:q + 1] = np.maximum(v + acc * step, 0.0)
+        dist_g[:n, q:q + 1] = np.maximum(dist_g[:n, q:q + 1], dist_g[:n, q - 1:q])
+    return dist_g, speed_g
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
+    """Random road users with leaders (own and target lane), crashed, non-IDM and stopping ones."""
+    from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
+
+    rng = np.random.default_rng(seed)
+    n, n_q = int(rng.integers(1, 25)), 24
+    v0 = rng.uniform(0.0, 35.0, n)
+    v0[rng.random(n) < 0.2] = 0.0
+    lead = rng.integers(0, n + 1, (n, 2))
+    has = rng.random((n, 2)) < 0.6
+    lead = np.where(has, lead, n)
+    off = np.where(has, rng.uniform(-3.0, 60.0, (n, 2)), 1.0)
+    params = np.tile(np.array(IDM_DEFAULTS), (n, 1)) * rng.uniform(0.7, 1.3, (n, 6))
+    tgt = np.maximum(rng.uniform(0.0, 35.0, n), 1e-9)
+    sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
+    is_idm, crashed = rng.random(n) < 0.8, rng.random(n) < 0.1
+    args = (v0, 22.0, lead, has, off, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
+    dist, speed = _integrate_idm(*args, IDM_STEP**2)
+    ref_dist, ref_speed = _integrate_idm_arrays(*args)
+    assert np.array_equal(dist, ref_dist) and np.array_equal(speed, ref_speed)
+    assert np.all(speed >= 0.0) and np.all(np.diff(dist, axis=1) >= 0.0)
+
+
 # --- WorldState validation ----------------------------------------------------------------------
 @pytest.mark.parametrize("ego, field", [((np.nan, 4.0, 0.0, 20.0), "x"), ((100.0, 4.0, np.nan, 20.0), "theta"),
                                         ((100.0, 4.0, 0.0, np.inf), "v"), ((100.0, 4.0, 0.0, 1e6), "v")])
