@@ -25,11 +25,11 @@ Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from planner._collision import boxes_overlap
-from planner._safety import RSSParams, rss_safe_distance, stopping_distance
+from planner._safety import CRASH_STOP_TIME, RSSParams, rss_safe_distance, stopping_distance
 
 __all__ = ["integral", "kinematic_terms", "interaction_terms"]
 
@@ -236,130 +236,150 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     reach = np.hypot(half_l, half_w) + float(np.hypot(*ego_half))
     close = (dist2 <= reach**2) & sub_valid[:, None, :] & ~ex
-    collides = np.zeros(b, dtype=bool)
-    if np.any(close):
-        ib, io, it = np.nonzero(close)
-        hit = boxes_overlap(ex_xy[ib, 0, it], ex_h[ib, 0, it], ego_half[None, :],
-                            o_xy[ib, io, it], o_h[ib, io, it],
-                            np.stack([half_l[ib, io, it], half_w[ib, io, it]], axis=-1))
-        collides[ib[hit]] = True
-    if rss is not None:
-        collides |= _rss_violations(d, o_h, ex_h, ex_v, ex_a, kk, sub_valid, ex, pred_speed, pred_speed_t,
-                                    pred_half, ego_half, pred_crashed, margin_lat, rss, rss_allow, dt,
-                                    dist2=dist2, pred_heading=pred_heading)
-    # time-to-collision and time gap in the ego frame, for road users in the ego's path
-    c, s = np.cos(ex_h), np.sin(ex_h)
-    lon = d[..., 0] * c + d[..., 1] * s
-    lat = -d[..., 0] * s + d[..., 1] * c
-    in_path = np.abs(lat) < ego_half[1] + pred_half[None, :, None, 1] + margin_lat
-    gap = np.abs(lon) - ego_half[0] - pred_half[None, :, None, 0]
-    relevant = in_path & sub_valid[:, None, :] & ~ex & (gap > -1e3)
-    # the terms below only exist on the few (edge, road user, sample) triples in the ego's path: evaluate
-    # them there and reduce per edge
-    ib, io, it = np.nonzero(relevant)
-    ttc_min = np.full(b, np.inf)
-    pen_max = np.zeros(b)
-    if ib.size:
-        lon_r = lon[ib, io, it]
-        ev = ex_v[ib, 0, it]
-        cos_rel = np.cos(o_h[ib, io, it] - ex_h[ib, 0, it])
-        v_o = pred_speed[io] if pred_speed_t is None else pred_speed_t[io, kk[ib, it]]
-        v_other_along = v_o * cos_rel
-
-        closing = np.where(lon_r >= 0, ev - v_other_along, v_other_along - ev)
-        gap_pos = np.maximum(gap[ib, io, it], 0.05)
-        ttc = np.where(closing > 1e-3, gap_pos / np.maximum(closing, 1e-3), np.inf)
-        follower_speed = np.where(lon_r >= 0, ev, v_other_along)  # who is behind keeps the time gap
-        time_gap = gap_pos / np.maximum(follower_speed, 1.0)
-        pen = np.maximum(ttc_margin_s - ttc, 0.0) ** 2 + np.maximum(headway_s - time_gap, 0.0) ** 2
-        np.minimum.at(ttc_min, ib, ttc)
-        np.maximum.at(pen_max, ib, pen)
+    checked = sub_valid[:, None, :] & ~ex
+    if rss is not None:  # cheap pre-selection: within reach of the largest RSS distance of the scene
+        v_max = float(np.max(ex_v)) if ex_v.size else 0.0
+        v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
+            float(np.max(pred_speed, initial=0.0))
+        rss_reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
+                        v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
+            + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
+        rss_pairs = (dist2 <= rss_reach * rss_reach) & checked
+        params = np.array([rss.response_s, rss.ego_brake, rss.other_brake, rss.follower_response_s,
+                           rss.follower_brake, rss.ego_max_brake, rss.min_gap, rss.follower_exit_s])
+    else:
+        rss_pairs = np.zeros((0, 0, 0), dtype=bool)
+        params = np.zeros(8)
+    # the trigonometry stays in numpy (its SIMD sin / cos differ from libm's in the last bit); the kernel below
+    # does the rest with the same floating-point operations, in the same order, as the array code it replaced
+    c_e, s_e = np.cos(ex_h[:, 0]), np.sin(ex_h[:, 0])  # (B, n')
+    c_o = np.cos(pred_heading)[:, kk].transpose(1, 0, 2)  # on the (N, K) grid, then gathered like o_h
+    s_o = np.sin(pred_heading)[:, kk].transpose(1, 0, 2)
+    rel = ex_h - o_h
+    speed_t = pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1)
+    crashed = pred_crashed if pred_crashed is not None else np.zeros(n_other, dtype=bool)
+    allow = rss_allow if rss_allow is not None else np.zeros(n_other)
+    collides, pen_max, ttc_min = _interaction_kernel(
+        d, close, rss_pairs, checked, c_e, s_e, c_o, s_o, np.cos(rel), np.sin(rel), np.cos(o_h - ex_h),
+        half_l, np.ascontiguousarray(half_w), ex_v[:, 0], ex_a, kk, speed_t, crashed, allow, rss_allow is not None,
+        pred_half, ego_half, margin_lat, params, rss is not None and rss.oncoming, CRASH_STOP_TIME, dt,
+        ttc_margin_s, headway_s)
     return collides, pen_max, ttc_min
 
 
-def _rss_violations(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v: FloatArray, ex_a: FloatArray,
-                    kk: NDArray[np.intp], sub_valid: BoolArray, ex: BoolArray, pred_speed: FloatArray,
-                    pred_speed_t: FloatArray | None, pred_half: FloatArray, ego_half: FloatArray,
-                    pred_crashed: BoolArray | None, margin_lat: float, rss: RSSParams,
-                    allow: FloatArray | None, dt: float, *, dist2: FloatArray, pred_heading: FloatArray
-                    ) -> BoolArray:
-    """Edges (B,) that break the RSS safe distance at some checked sample (see :mod:`planner._safety`).
+@numba.njit(cache=True, inline="always")
+def _stopping_distance(v: float, brake: float, crashed: bool) -> float:  # pragma: no cover - compiled
+    """:func:`planner._safety.stopping_distance` of one speed."""
+    v = max(v, 0.0)
+    d = v * v / (2.0 * brake)
+    if crashed:
+        d = min(d, v * CRASH_STOP_TIME)
+    return d
 
-    Longitudinal and lateral positions are measured in each road user's own frame (its heading is its lane's
-    heading, up to its own lane change), not the ego's: during a lane change the ego's heading is tilted, and in
-    the ego's frame a vehicle far ahead in the next lane would look like a leader. The ego's box projects onto
-    that frame with its tilt. ``dist2`` is the squared length of ``d``; ``pred_heading`` the road users' headings
-    on the prediction grid (``o_h`` is gathered from it), whose cos / sin are taken once and gathered.
+
+@numba.njit(cache=True, inline="always")
+def _safe_distance(v_rear: float, a: float, d_front_stop: float, rho: float, rear_brake: float,
+                   min_gap: float) -> float:  # pragma: no cover - compiled
+    """:func:`planner._safety.rss_safe_distance` of one pair."""
+    v = max(v_rear, 0.0)
+    v_end = v + a * rho
+    d_resp = v * v / (2.0 * max(-a, 1e-9)) if v_end < 0.0 else v * rho + 0.5 * a * rho * rho
+    v_end = max(v_end, 0.0)
+    d = d_resp + v_end * v_end / (2.0 * rear_brake) - d_front_stop
+    return max(d, 0.0) + min_gap
+
+
+@numba.njit(cache=True)
+def _interaction_kernel(d: FloatArray, close: BoolArray, rss_pairs: BoolArray, checked: BoolArray,
+                        c_e: FloatArray, s_e: FloatArray, c_o: FloatArray, s_o: FloatArray, c_rel: FloatArray,
+                        s_rel: FloatArray, c_ttc: FloatArray, half_l: FloatArray, half_w: FloatArray,
+                        ex_v: FloatArray, ex_a: FloatArray, kk: NDArray[np.intp], speed_t: FloatArray,
+                        crashed: BoolArray, allow: FloatArray, use_allow: bool, pred_half: FloatArray,
+                        ego_half: FloatArray, margin_lat: float, rss: FloatArray, oncoming: bool,
+                        crash_stop_time: float, dt: float, ttc_margin_s: float, headway_s: float
+                        ) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """Box overlap, RSS and TTC terms over (edge, road user, checked sample) triples; see :func:`interaction_terms`.
+
+    ``d``: road user minus ego centre (B, N, n', 2); ``close``, ``rss_pairs``, ``checked``: the triples of the box
+    test, of the RSS test and of the TTC cost; ``c_e``, ``s_e``: cos / sin of the ego heading (B, n'); ``c_o``,
+    ``s_o``: of the road users' (B, N, n'); ``c_rel``, ``s_rel``: of ego minus road-user heading; ``c_ttc``: cos of
+    road-user minus ego heading; ``rss``: response, ego brake, other brake, follower response, follower brake,
+    ego max brake, min gap, follower exit time (empty ``rss_pairs``: no RSS test).
     """
-    b = d.shape[0]
-    out = np.zeros(b, dtype=bool)
-    # cheap pre-selection: within reach of the largest RSS distance of the scene, on valid, checked pairs
-    v_max = float(np.max(ex_v)) if ex_v.size else 0.0
-    v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
-        float(np.max(pred_speed, initial=0.0))
-    reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
-                v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
-        + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
-    ib, io, it = np.nonzero((dist2 <= reach * reach) & sub_valid[:, None, :] & ~ex)
-    if ib.size == 0:
-        return out
-    oh = o_h[ib, io, it]
-    kq = kk[ib, it]  # cos / sin on the (N, K) grid, then gathered: the triples repeat them
-    co, so = np.cos(pred_heading)[io, kq], np.sin(pred_heading)[io, kq]
-    dx, dy = d[ib, io, it, 0], d[ib, io, it, 1]
-    lon_all = -(dx * co + dy * so)  # ego centre ahead (> 0) or behind (< 0) the road user's, along its heading
-    lat_o = -(-dx * so + dy * co)
-    rel = ex_h[ib, 0, it] - oh
-    cos_rel_all = np.cos(rel)
-    ac_all, asn_all = np.abs(cos_rel_all), np.abs(np.sin(rel))
-    lat_ext = ego_half[1] * ac_all + ego_half[0] * asn_all
-    overlap = np.abs(lat_o) < lat_ext + pred_half[io, 1] + margin_lat
-    if rss.oncoming:
-        # oncoming traffic in the ego's lane (two-way-v0's overtaking lane is the other carriageway's lane),
-        # approaching (the ego is ahead of it along its heading): both must be able to stop before meeting
-        onc = overlap & (cos_rel_all < -0.5) & (lon_all > 0.0)
-        if np.any(onc):
-            jb, jo, jt = ib[onc], io[onc], it[onc]
-            ext = ego_half[0] * ac_all[onc] + ego_half[1] * asn_all[onc]
-            gap_o = lon_all[onc] - ext - pred_half[jo, 0]
-            v_e_o = ex_v[jb, 0, jt] * ac_all[onc]
-            v_on = pred_speed[jo] if pred_speed_t is None else pred_speed_t[jo, kk[jb, jt]]
-            need = rss_safe_distance(v_e_o, ex_a[jb, jt], np.zeros_like(v_e_o), response_s=rss.response_s,
-                                     rear_brake=rss.ego_brake, min_gap=rss.min_gap) \
-                + rss_safe_distance(v_on, np.zeros_like(v_on), np.zeros_like(v_on),
-                                    response_s=rss.follower_response_s, rear_brake=rss.follower_brake,
-                                    min_gap=0.0)
-            out[jb[gap_o < need]] = True
-    keep = (cos_rel_all > 0.5) & overlap
-    if not np.any(keep):
-        return out
-    ib, io, it = ib[keep], io[keep], it[keep]
-    ac, asn, cos_rel = ac_all[keep], asn_all[keep], cos_rel_all[keep]
-    lon_ext = ego_half[0] * ac + ego_half[1] * asn
-    lon_r = lon_all[keep]
-    gap = np.abs(lon_r) - lon_ext - pred_half[io, 0]
-    v_e = ex_v[ib, 0, it] * cos_rel
-    v_o = pred_speed[io] if pred_speed_t is None else pred_speed_t[io, kk[ib, it]]
-    crashed = pred_crashed[io] if pred_crashed is not None else None
-    # the road user ahead of the ego: the ego follows its plan for response_s, then brakes at ego_brake
-    d_lead = rss_safe_distance(v_e, ex_a[ib, it], stopping_distance(v_o, rss.other_brake, crashed),
-                               response_s=rss.response_s, rear_brake=rss.ego_brake, min_gap=rss.min_gap)
-    # a new follower: it responds after follower_response_s, while the ego may brake at its strongest
-    d_follow = rss_safe_distance(v_o, np.zeros_like(v_o), stopping_distance(v_e, rss.ego_max_brake),
-                                 response_s=rss.follower_response_s, rear_brake=rss.follower_brake,
-                                 min_gap=rss.min_gap)
-    # a follower already too close at the decision (the ego straddles its lane, or it closes in fast): the
-    # proper response is to leave its lane (braking would make it worse), so its deficit at the decision is
-    # tolerated, shrinking linearly to zero over rss.follower_exit_s
-    if allow is not None:
-        t = kk[ib, it] * dt
-        fade = np.clip(1.0 - t / rss.follower_exit_s, 0.0, 1.0)
-        allowance = np.where(lon_r < 0.0, 0.0, allow[io] * fade + 1e-6)
-    else:
-        allowance = np.zeros(ib.shape[0])
-    unsafe = np.where(lon_r < 0.0, d_lead, d_follow) - gap > allowance
-    out[ib[unsafe]] = True
-    return out
+    b_n, n_o, n_t = close.shape
+    collides = np.zeros(b_n, dtype=np.bool_)
+    pen_max = np.zeros(b_n)
+    ttc_min = np.full(b_n, np.inf)
+    l1, w1 = ego_half[0], ego_half[1]
+    use_rss = rss_pairs.shape[0] > 0
+    for b in range(b_n):
+        for i in range(n_o):
+            ph_l, ph_w = pred_half[i, 0], pred_half[i, 1]
+            for t in range(n_t):
+                dx, dy = d[b, i, t, 0], d[b, i, t, 1]
+                cos1, sin1 = c_e[b, t], s_e[b, t]
+                cos2, sin2 = c_o[b, i, t], s_o[b, i, t]
+                if close[b, i, t] and not collides[b]:  # separating-axis test (planner._collision.boxes_overlap)
+                    l2, w2 = half_l[b, i, t], half_w[b, i, t]
+                    cr = abs(cos1 * cos2 + sin1 * sin2)
+                    sr = abs(sin2 * cos1 - cos2 * sin1)
+                    sep = abs(dx * cos1 + dy * sin1) > l1 + l2 * cr + w2 * sr
+                    sep = sep or abs(-dx * sin1 + dy * cos1) > w1 + l2 * sr + w2 * cr
+                    sep = sep or abs(dx * cos2 + dy * sin2) > l2 + l1 * cr + w1 * sr
+                    sep = sep or abs(-dx * sin2 + dy * cos2) > w2 + l1 * sr + w1 * cr
+                    if not sep:
+                        collides[b] = True
+                v_o = speed_t[i, kk[b, t]]
+                if use_rss and rss_pairs[b, i, t] and not collides[b]:
+                    # in the road user's frame (its heading is its lane's; see planner._safety)
+                    lon = -(dx * cos2 + dy * sin2)  # ego centre ahead (> 0) or behind (< 0) the road user's
+                    lat_o = -(-dx * sin2 + dy * cos2)
+                    cos_rel = c_rel[b, i, t]
+                    ac, asn = abs(cos_rel), abs(s_rel[b, i, t])
+                    lat_ext = w1 * ac + l1 * asn
+                    if abs(lat_o) < lat_ext + ph_w + margin_lat:
+                        if oncoming and cos_rel < -0.5 and lon > 0.0:  # both must stop before meeting
+                            ext = l1 * ac + w1 * asn
+                            gap_o = lon - ext - ph_l
+                            need = _safe_distance(ex_v[b, t] * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
+                                + _safe_distance(v_o, 0.0, 0.0, rss[3], rss[4], 0.0)
+                            if gap_o < need:
+                                collides[b] = True
+                        if cos_rel > 0.5:
+                            lon_ext = l1 * ac + w1 * asn
+                            gap = abs(lon) - lon_ext - ph_l
+                            v_e = ex_v[b, t] * cos_rel
+                            if lon < 0.0:  # the road user ahead: the ego follows its plan, then brakes
+                                need = _safe_distance(v_e, ex_a[b, t], _stopping_distance(v_o, rss[2], crashed[i]),
+                                                      rss[0], rss[1], rss[6])
+                                allowance = 0.0
+                            else:  # a new follower: it responds late while the ego may brake hard
+                                need = _safe_distance(v_o, 0.0, _stopping_distance(v_e, rss[5], False),
+                                                      rss[3], rss[4], rss[6])
+                                allowance = 0.0
+                                if use_allow:
+                                    fade = min(max(1.0 - kk[b, t] * dt / rss[7], 0.0), 1.0)
+                                    allowance = allow[i] * fade + 1e-6
+                            if need - gap > allowance:
+                                collides[b] = True
+                if checked[b, i, t]:  # time-to-collision and time gap, in the ego frame
+                    lon_e = dx * cos1 + dy * sin1
+                    lat_e = -dx * sin1 + dy * cos1
+                    gap = abs(lon_e) - l1 - ph_l
+                    if abs(lat_e) < w1 + ph_w + margin_lat and gap > -1e3:
+                        ev = ex_v[b, t]
+                        v_along = v_o * c_ttc[b, i, t]
+                        closing = ev - v_along if lon_e >= 0 else v_along - ev
+                        gap_pos = max(gap, 0.05)
+                        ttc = gap_pos / max(closing, 1e-3) if closing > 1e-3 else np.inf
+                        follower = ev if lon_e >= 0 else v_along
+                        time_gap = gap_pos / max(follower, 1.0)
+                        a_t = max(ttc_margin_s - ttc, 0.0)
+                        a_g = max(headway_s - time_gap, 0.0)
+                        pen = a_t * a_t + a_g * a_g
+                        ttc_min[b] = min(ttc_min[b], ttc)
+                        pen_max[b] = max(pen_max[b], pen)
+    return collides, pen_max, ttc_min
 
 
 def follower_deficits(ego: FloatArray, ego_half: FloatArray, pred_xy0: FloatArray, pred_h0: FloatArray,

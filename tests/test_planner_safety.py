@@ -132,6 +132,49 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     assert np.all(speed >= 0.0) and np.all(np.diff(dist, axis=1) >= 0.0)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_interaction_check_matches_the_array_form(seed):
+    """Collisions, TTC cost and minimum TTC of random edges against random road users, bit for bit: with and
+    without RSS, oncoming checks, follower allowances, crashed road users and speed profiles."""
+    from interaction_reference import interaction_terms_arrays
+
+    from planner._costs import interaction_terms
+    from planner._safety import RSSParams
+
+    rng = np.random.default_rng(seed)
+    b, n, n_other, k = int(rng.integers(1, 40)), 21, int(rng.integers(1, 9)), 45
+    dt = 0.1
+    t = np.arange(n) * dt
+    heading = rng.normal(0.0, 0.15, (b, 1)) + rng.normal(0.0, 0.02, (b, n)).cumsum(axis=1)
+    speed = np.maximum(rng.uniform(0.0, 30.0, (b, 1)) + rng.normal(0.0, 0.3, (b, n)).cumsum(axis=1), 0.0)
+    x = np.cumsum(speed * np.cos(heading) * dt, axis=1)
+    y = rng.uniform(-4.0, 4.0, (b, 1)) + np.cumsum(speed * np.sin(heading) * dt, axis=1)
+    traj = np.stack([np.broadcast_to(t, (b, n)), x, y, heading, speed], axis=-1)
+    valid = np.arange(n)[None, :] < rng.integers(3, n + 1, b)[:, None]
+    k_index = np.minimum(rng.integers(0, 4, (b, 1)) + np.arange(n)[None, :], k - 1)
+    o_v = rng.uniform(0.0, 30.0, n_other)
+    o_h = np.repeat(rng.choice([0.0, np.pi, 0.1, -0.2], n_other)[:, None] + rng.normal(0.0, 0.05, (n_other, 1)), k,
+                    axis=1)
+    start = np.column_stack([rng.uniform(-40.0, 80.0, n_other), rng.choice([-4.0, 0.0, 4.0], n_other)])
+    tk = np.arange(k) * dt
+    pred_xy = start[:, None, :] + (o_v[:, None] * tk)[..., None] * np.stack([np.cos(o_h), np.sin(o_h)], axis=-1)
+    half = np.column_stack([rng.uniform(2.0, 3.0, n_other), rng.uniform(0.8, 1.1, n_other)])
+    exempt = rng.random((b, n_other, n)) < 0.1
+    speed_t = np.maximum(o_v[:, None] - rng.uniform(0.0, 6.0, (n_other, 1)) * tk, 0.0) if seed % 3 else None
+    crashed = rng.random(n_other) < 0.2 if seed % 2 else None
+    allow = rng.uniform(0.0, 5.0, n_other) if seed % 4 < 2 else None
+    rss = None if seed % 5 == 4 else RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0, 1.5, oncoming=seed % 2 == 0)
+    kw = dict(margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=dt, ttc_margin_s=2.0, headway_s=0.6,
+              pred_speed_t=speed_t, pred_crashed=crashed, rss=rss, rss_allow=allow)
+    args = (traj, valid, k_index, pred_xy, o_h, o_v, half, np.array([2.5, 1.0]), exempt)
+    got = interaction_terms(*args, **kw)
+    want = interaction_terms_arrays(*args, **kw)
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+    if seed == 0:
+        assert np.any(want[0]) and not np.all(want[0]), "the scene should have both colliding and free edges"
+
+
 # --- WorldState validation ----------------------------------------------------------------------
 @pytest.mark.parametrize("ego, field", [((np.nan, 4.0, 0.0, 20.0), "x"), ((100.0, 4.0, np.nan, 20.0), "theta"),
                                         ((100.0, 4.0, 0.0, np.inf), "v"), ((100.0, 4.0, 0.0, 1e6), "v")])
