@@ -259,12 +259,40 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     speed_t = pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1)
     crashed = pred_crashed if pred_crashed is not None else np.zeros(n_other, dtype=bool)
     allow = rss_allow if rss_allow is not None else np.zeros(n_other)
+    c = np.ascontiguousarray  # one memory layout, so one compiled specialisation
     collides, pen_max, ttc_min = _interaction_kernel(
-        d, close, rss_pairs, checked, c_e, s_e, c_o, s_o, np.cos(rel), np.sin(rel), np.cos(o_h - ex_h),
-        half_l, np.ascontiguousarray(half_w), ex_v[:, 0], ex_a, kk, speed_t, crashed, allow, rss_allow is not None,
-        pred_half, ego_half, margin_lat, params, rss is not None and rss.oncoming, CRASH_STOP_TIME, dt,
-        ttc_margin_s, headway_s)
+        c(d), c(close), c(rss_pairs), c(checked), c(c_e), c(s_e), c(c_o), c(s_o), c(np.cos(rel)), c(np.sin(rel)),
+        c(np.cos(o_h - ex_h)), c(half_l), c(half_w), c(ex_v[:, 0]), c(ex_a), c(kk), c(speed_t), c(crashed), c(allow),
+        rss_allow is not None, c(pred_half), c(ego_half), margin_lat, params, rss is not None and rss.oncoming,
+        CRASH_STOP_TIME, dt, ttc_margin_s, headway_s)
     return collides, pen_max, ttc_min
+
+
+_WARM = False
+
+
+def warm_up_kernels() -> None:
+    """Compile (first run) or load from numba's on-disk cache the planner's kernels, once per process.
+
+    :class:`planner.PrimitivePlanner` calls it when it is built, so that the first plan does not carry the
+    one-time cost (about 0.6 s from the cache, a few seconds when the kernels compile).
+    """
+    global _WARM
+    if _WARM:
+        return
+    from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
+
+    n = 1
+    _integrate_idm(np.zeros(n), 1.0, np.full((n, 2), n, dtype=np.intp), np.zeros((n, 2), dtype=bool),
+                   np.ones((n, 2)), np.array([IDM_DEFAULTS]), np.ones(n), np.ones(n), np.ones(n, dtype=bool),
+                   np.zeros(n, dtype=bool), 1, IDM_STEP, IDM_STEP**2)
+    traj = np.array([[[0.0, 0.0, 0.0, 0.0, 10.0], [0.1, 1.0, 0.0, 0.0, 10.0], [0.2, 2.0, 0.0, 0.0, 10.0]]])
+    rss = RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0)
+    interaction_terms(traj, np.ones((1, 3), dtype=bool), np.arange(3)[None, :], np.array([[[8.0, 0.0]] * 3]),
+                      np.zeros((1, 3)), np.array([10.0]), np.array([[2.5, 1.0]]), np.array([2.5, 1.0]),
+                      np.zeros((1, 1, 3), dtype=bool), margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=0.1,
+                      ttc_margin_s=2.0, headway_s=0.6, rss=rss)
+    _WARM = True
 
 
 @numba.njit(cache=True, inline="always")

@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from mplib import MotionPrimitiveLibrary, to_kinematic, wrap_angle
 from planner._config import PlannerConfig
-from planner._costs import follower_deficits, interaction_terms, kinematic_terms
+from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
 from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
 from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._road import (
@@ -517,6 +517,7 @@ class PrimitivePlanner:
         self._rollouts = RolloutCache(library, self._dur_grid, cfg.dt, n_cache)
         self._rss_base = RSSParams.from_config(cfg) if cfg.rss else None
         self._rss: RSSParams | None = self._rss_base
+        warm_up_kernels()
 
     # -- grids --------------------------------------------------------------------------------
     def _duration_grid(self) -> list[FloatArray]:
