@@ -875,8 +875,8 @@ class PrimitivePlanner:
         return out
 
     def _heading_targets(self, ctx: SearchContext, nodes: dict[str, list], pi: int, durs: FloatArray,
-                         side_lanes: bool) -> FloatArray:
-        """Road-relative heading goals Δθ of a node for each duration T [rad], one row per duration.
+                         side_lanes: bool) -> dict[float, FloatArray]:
+        """Road-relative heading goals Δθ of a node for each duration T [rad].
 
         For each T: the heading of the reference path where the ego will be after T (route following),
         and for the nearest lane (and, if ``side_lanes``, its neighbours on the same road) the heading
@@ -905,7 +905,8 @@ class PrimitivePlanner:
                 dy = (centre - xy) @ normal
                 out.append(h_l)
                 out.append(h_l + np.minimum(np.maximum(dy / (v * durs), -0.2), 0.2))
-        return np.stack(out, axis=1)  # (D, n_targets)
+        table = np.stack(out, axis=1)  # (D, n_targets)
+        return {float(T): table[q] for q, T in enumerate(durs)}
 
     def _edges(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int
                ) -> tuple[IntArray, FloatArray, FloatArray, IntArray, FloatArray]:
@@ -930,32 +931,32 @@ class PrimitivePlanner:
             grids = {int(m): (self._dur_grid[m] if root else self._deep_duration(m, remaining)) for m in order}
             all_durs = np.unique(np.concatenate(list(grids.values())))
             targets = self._heading_targets(ctx, nodes, pi, all_durs, side_lanes=root) \
-                if cfg.lane_aligned_goals else np.zeros((all_durs.shape[0], 0))
-            v_ref = ctx.path.speed_at(float(nodes["s"][pi]) + v * all_durs) - v
+                if cfg.lane_aligned_goals else {float(T): np.zeros(0) for T in all_durs}
+            v_ref = dict(zip(all_durs.tolist(), (ctx.path.speed_at(float(nodes["s"][pi]) + v * all_durs) - v).tolist(),
+                             strict=True))
             for m, durs in grids.items():
-                # every duration of primitive m at once: rows duration-major, then the (heading, speed) grid
-                # heading-major (np.minimum(np.maximum(...)) is np.clip without its per-call overhead)
                 prim = self._prims[m]
-                q = np.searchsorted(all_durs, durs)
-                n_t = durs.shape[0]
                 base_h = self._head_grid[m] if root else np.zeros(0)
                 base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
-                heads = np.concatenate([np.broadcast_to(base_h, (n_t, base_h.shape[0])), targets[q]], axis=1)
-                heads = np.minimum(np.maximum(heads, float(prim.goal_min[0])), float(prim.goal_max[0]))
-                vr = v_ref[q][:, None]
-                speeds = np.maximum(np.concatenate([np.broadcast_to(base_s, (n_t, base_s.shape[0])), vr], axis=1), -v)
-                if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
-                    speeds = np.minimum(speeds, np.maximum(vr, 0.0))
-                speeds = np.minimum(np.maximum(speeds, float(prim.goal_min[1])), float(prim.goal_max[1]))
-                n_h, n_s = heads.shape[1], speeds.shape[1]
-                block = np.empty((n_t * n_h * n_s, 6))
-                block[:, 0] = pi
-                block[:, 1] = m
-                block[:, 2] = np.repeat(durs, n_h * n_s)
-                block[:, 3] = np.repeat(heads, n_s, axis=1).ravel()
-                block[:, 4] = np.tile(speeds, (1, n_h)).ravel()
-                block[:, 5] = -logp[m]
-                rows.append(block)
+                h_lo, h_hi = float(prim.goal_min[0]), float(prim.goal_max[0])
+                s_lo, s_hi = float(prim.goal_min[1]), float(prim.goal_max[1])
+                for T in durs.tolist():
+                    # (np.minimum(np.maximum(...)) is np.clip without its per-call overhead, which showed in the
+                    # profile: this loop runs ~20 times per plan)
+                    heads = np.minimum(np.maximum(np.concatenate([base_h, targets[T]]), h_lo), h_hi)
+                    speeds = np.maximum(np.append(base_s, v_ref[T]), -v)
+                    if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
+                        speeds = np.minimum(speeds, max(v_ref[T], 0.0))
+                    speeds = np.minimum(np.maximum(speeds, s_lo), s_hi)
+                    n_h, n_s = heads.shape[0], speeds.shape[0]
+                    block = np.empty((n_h * n_s, 6))
+                    block[:, 0] = pi
+                    block[:, 1] = m
+                    block[:, 2] = T
+                    block[:, 3] = np.repeat(heads, n_s)  # the (heading, speed) grid, heading-major
+                    block[:, 4] = np.tile(speeds, n_h)
+                    block[:, 5] = -logp[m]
+                    rows.append(block)
         table = np.concatenate(rows)
         key = np.round(table[:, :5] * np.array([1, 1, 100, 1e3, 1e2])).astype(np.int64)
         key -= key.min(axis=0)
