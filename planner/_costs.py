@@ -435,7 +435,7 @@ def follower_deficits(ego: FloatArray, ego_half: FloatArray, pred_xy0: FloatArra
     Returns
     -------
     ndarray of shape (N,)
-        The allowance of :func:`_rss_violations` for each road user.
+        The RSS allowance of each road user in :func:`interaction_terms` (``rss_allow``).
     """
     n = pred_xy0.shape[0]
     if n == 0:
