@@ -25,6 +25,8 @@ Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -216,9 +218,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     sub_valid = np.concatenate([sub_valid, np.ones((b, 1), dtype=bool)], axis=1)
     kk = np.concatenate([kk, k_index[rows, last][:, None]], axis=1)
     ex = np.concatenate([ex, exempt[rows, :, last][:, :, None]], axis=2)
-    ex_xy = sub[..., 1:3][:, None]  # (B, 1, n', 2)
-    ex_h = sub[..., 3][:, None]
-    ex_v = sub[..., 4][:, None]
+    ex_v = sub[..., 4]
     # the ego's acceleration at each checked sample (forward difference of the plan's speed)
     v_all = traj[..., 4]
     acc_all = np.zeros_like(v_all)
@@ -227,16 +227,6 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         acc_all[:, -1] = acc_all[:, -2]
         acc_all = np.where(valid, acc_all, 0.0)
     ex_a = np.concatenate([acc_all[:, cols], acc_all[rows, np.maximum(last - 1, 0)][:, None]], axis=1)
-    o_xy = pred_xy[:, kk].transpose(1, 0, 2, 3)  # (B, N, n', 2)
-    o_h = pred_heading[:, kk].transpose(1, 0, 2)  # (B, N, n')
-    t_abs = kk[:, None, :] * dt  # (B, 1, n')
-    half_l = pred_half[None, :, None, 0] + margin_long + margin_growth * t_abs
-    half_w = np.broadcast_to(pred_half[None, :, None, 1] + margin_lat, half_l.shape)
-    d = o_xy - ex_xy
-    dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
-    reach = np.hypot(half_l, half_w) + float(np.hypot(*ego_half))
-    close = (dist2 <= reach**2) & sub_valid[:, None, :] & ~ex
-    checked = sub_valid[:, None, :] & ~ex
     if rss is not None:  # cheap pre-selection: within reach of the largest RSS distance of the scene
         v_max = float(np.max(ex_v)) if ex_v.size else 0.0
         v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
@@ -244,28 +234,18 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         rss_reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
                         v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
             + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
-        rss_pairs = (dist2 <= rss_reach * rss_reach) & checked
         params = np.array([rss.response_s, rss.ego_brake, rss.other_brake, rss.follower_response_s,
-                           rss.follower_brake, rss.ego_max_brake, rss.min_gap, rss.follower_exit_s])
+                           rss.follower_brake, rss.ego_max_brake, rss.min_gap, rss.follower_exit_s, rss_reach])
     else:
-        rss_pairs = np.zeros((0, 0, 0), dtype=bool)
-        params = np.zeros(8)
-    # the trigonometry stays in numpy (its SIMD sin / cos differ from libm's in the last bit); the kernel below
-    # does the rest with the same floating-point operations, in the same order, as the array code it replaced
-    c_e, s_e = np.cos(ex_h[:, 0]), np.sin(ex_h[:, 0])  # (B, n')
-    c_o = np.cos(pred_heading)[:, kk].transpose(1, 0, 2)  # on the (N, K) grid, then gathered like o_h
-    s_o = np.sin(pred_heading)[:, kk].transpose(1, 0, 2)
-    rel = ex_h - o_h
+        params = np.zeros(0)
     speed_t = pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1)
     crashed = pred_crashed if pred_crashed is not None else np.zeros(n_other, dtype=bool)
     allow = rss_allow if rss_allow is not None else np.zeros(n_other)
     c = np.ascontiguousarray  # one memory layout, so one compiled specialisation
-    collides, pen_max, ttc_min = _interaction_kernel(
-        c(d), c(close), c(rss_pairs), c(checked), c(c_e), c(s_e), c(c_o), c(s_o), c(np.cos(rel)), c(np.sin(rel)),
-        c(np.cos(o_h - ex_h)), c(half_l), c(half_w), c(ex_v[:, 0]), c(ex_a), c(kk), c(speed_t), c(crashed), c(allow),
-        rss_allow is not None, c(pred_half), c(ego_half), margin_lat, params, rss is not None and rss.oncoming,
-        CRASH_STOP_TIME, dt, ttc_margin_s, headway_s)
-    return collides, pen_max, ttc_min
+    return _interaction_kernel(
+        c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(speed_t), c(crashed), c(allow),
+        rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
+        margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s)
 
 
 _WARM = False
@@ -318,37 +298,48 @@ def _safe_distance(v_rear: float, a: float, d_front_stop: float, rho: float, rea
 
 
 @numba.njit(cache=True)
-def _interaction_kernel(d: FloatArray, close: BoolArray, rss_pairs: BoolArray, checked: BoolArray,
-                        c_e: FloatArray, s_e: FloatArray, c_o: FloatArray, s_o: FloatArray, c_rel: FloatArray,
-                        s_rel: FloatArray, c_ttc: FloatArray, half_l: FloatArray, half_w: FloatArray,
-                        ex_v: FloatArray, ex_a: FloatArray, kk: NDArray[np.intp], speed_t: FloatArray,
-                        crashed: BoolArray, allow: FloatArray, use_allow: bool, pred_half: FloatArray,
-                        ego_half: FloatArray, margin_lat: float, rss: FloatArray, oncoming: bool,
-                        crash_stop_time: float, dt: float, ttc_margin_s: float, headway_s: float
+def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.intp], ex: BoolArray, ex_a: FloatArray,
+                        pred_xy: FloatArray, pred_heading: FloatArray, speed_t: FloatArray, crashed: BoolArray,
+                        allow: FloatArray, use_allow: bool, pred_half: FloatArray, ego_half: FloatArray,
+                        ego_reach: float, margin_long: float, margin_lat: float, margin_growth: float,
+                        rss: FloatArray, oncoming: bool, dt: float, ttc_margin_s: float, headway_s: float
                         ) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
     """Box overlap, RSS and TTC terms over (edge, road user, checked sample) triples; see :func:`interaction_terms`.
 
-    ``d``: road user minus ego centre (B, N, n', 2); ``close``, ``rss_pairs``, ``checked``: the triples of the box
-    test, of the RSS test and of the TTC cost; ``c_e``, ``s_e``: cos / sin of the ego heading (B, n'); ``c_o``,
-    ``s_o``: of the road users' (B, N, n'); ``c_rel``, ``s_rel``: of ego minus road-user heading; ``c_ttc``: cos of
-    road-user minus ego heading; ``rss``: response, ego brake, other brake, follower response, follower brake,
-    ego max brake, min gap, follower exit time (empty ``rss_pairs``: no RSS test).
+    ``sub``: the checked samples ``[t, x, y, θ, v]`` (B, n', 5); ``kk``: their prediction-grid index; ``ex``: exempt
+    triples (B, N, n'); ``ex_a``: the ego's acceleration at them; ``rss``: response, ego brake, other brake,
+    follower response, follower brake, ego max brake, min gap, follower exit time and the pre-selection reach
+    (empty: no RSS test); ``ego_reach``: the ego's half diagonal.
     """
-    b_n, n_o, n_t = close.shape
+    b_n, n_t = sub_valid.shape
+    n_o = pred_xy.shape[0]
     collides = np.zeros(b_n, dtype=np.bool_)
     pen_max = np.zeros(b_n)
     ttc_min = np.full(b_n, np.inf)
     l1, w1 = ego_half[0], ego_half[1]
-    use_rss = rss_pairs.shape[0] > 0
+    use_rss = rss.shape[0] > 0
+    rss_reach2 = rss[8] * rss[8] if use_rss else 0.0
     for b in range(b_n):
-        for i in range(n_o):
-            ph_l, ph_w = pred_half[i, 0], pred_half[i, 1]
-            for t in range(n_t):
-                dx, dy = d[b, i, t, 0], d[b, i, t, 1]
-                cos1, sin1 = c_e[b, t], s_e[b, t]
-                cos2, sin2 = c_o[b, i, t], s_o[b, i, t]
-                if close[b, i, t] and not collides[b]:  # separating-axis test (planner._collision.boxes_overlap)
-                    l2, w2 = half_l[b, i, t], half_w[b, i, t]
+        for t in range(n_t):
+            if not sub_valid[b, t]:
+                continue
+            k = kk[b, t]
+            ex_x, ex_y, ex_h, ev = sub[b, t, 1], sub[b, t, 2], sub[b, t, 3], sub[b, t, 4]
+            cos1, sin1 = math.cos(ex_h), math.sin(ex_h)
+            t_abs = k * dt
+            for i in range(n_o):
+                if ex[b, i, t]:
+                    continue
+                ph_l, ph_w = pred_half[i, 0], pred_half[i, 1]
+                oh = pred_heading[i, k]
+                dx, dy = pred_xy[i, k, 0] - ex_x, pred_xy[i, k, 1] - ex_y
+                dist2 = dx * dx + dy * dy
+                cos2, sin2 = math.cos(oh), math.sin(oh)
+                v_o = speed_t[i, k]
+                l2 = ph_l + margin_long + margin_growth * t_abs
+                w2 = ph_w + margin_lat
+                reach = math.hypot(l2, w2) + ego_reach
+                if not collides[b] and dist2 <= reach * reach:  # separating axes (planner._collision.boxes_overlap)
                     cr = abs(cos1 * cos2 + sin1 * sin2)
                     sr = abs(sin2 * cos1 - cos2 * sin1)
                     sep = abs(dx * cos1 + dy * sin1) > l1 + l2 * cr + w2 * sr
@@ -357,26 +348,26 @@ def _interaction_kernel(d: FloatArray, close: BoolArray, rss_pairs: BoolArray, c
                     sep = sep or abs(-dx * sin2 + dy * cos2) > w2 + l1 * sr + w1 * cr
                     if not sep:
                         collides[b] = True
-                v_o = speed_t[i, kk[b, t]]
-                if use_rss and rss_pairs[b, i, t] and not collides[b]:
+                if use_rss and not collides[b] and dist2 <= rss_reach2:
                     # in the road user's frame (its heading is its lane's; see planner._safety)
                     lon = -(dx * cos2 + dy * sin2)  # ego centre ahead (> 0) or behind (< 0) the road user's
                     lat_o = -(-dx * sin2 + dy * cos2)
-                    cos_rel = c_rel[b, i, t]
-                    ac, asn = abs(cos_rel), abs(s_rel[b, i, t])
+                    rel = ex_h - oh
+                    cos_rel = math.cos(rel)
+                    ac, asn = abs(cos_rel), abs(math.sin(rel))
                     lat_ext = w1 * ac + l1 * asn
                     if abs(lat_o) < lat_ext + ph_w + margin_lat:
                         if oncoming and cos_rel < -0.5 and lon > 0.0:  # both must stop before meeting
                             ext = l1 * ac + w1 * asn
                             gap_o = lon - ext - ph_l
-                            need = _safe_distance(ex_v[b, t] * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
+                            need = _safe_distance(ev * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
                                 + _safe_distance(v_o, 0.0, 0.0, rss[3], rss[4], 0.0)
                             if gap_o < need:
                                 collides[b] = True
                         if cos_rel > 0.5:
                             lon_ext = l1 * ac + w1 * asn
                             gap = abs(lon) - lon_ext - ph_l
-                            v_e = ex_v[b, t] * cos_rel
+                            v_e = ev * cos_rel
                             if lon < 0.0:  # the road user ahead: the ego follows its plan, then brakes
                                 need = _safe_distance(v_e, ex_a[b, t], _stopping_distance(v_o, rss[2], crashed[i]),
                                                       rss[0], rss[1], rss[6])
@@ -386,27 +377,26 @@ def _interaction_kernel(d: FloatArray, close: BoolArray, rss_pairs: BoolArray, c
                                                       rss[3], rss[4], rss[6])
                                 allowance = 0.0
                                 if use_allow:
-                                    fade = min(max(1.0 - kk[b, t] * dt / rss[7], 0.0), 1.0)
+                                    fade = min(max(1.0 - t_abs / rss[7], 0.0), 1.0)
                                     allowance = allow[i] * fade + 1e-6
                             if need - gap > allowance:
                                 collides[b] = True
-                if checked[b, i, t]:  # time-to-collision and time gap, in the ego frame
-                    lon_e = dx * cos1 + dy * sin1
-                    lat_e = -dx * sin1 + dy * cos1
-                    gap = abs(lon_e) - l1 - ph_l
-                    if abs(lat_e) < w1 + ph_w + margin_lat and gap > -1e3:
-                        ev = ex_v[b, t]
-                        v_along = v_o * c_ttc[b, i, t]
-                        closing = ev - v_along if lon_e >= 0 else v_along - ev
-                        gap_pos = max(gap, 0.05)
-                        ttc = gap_pos / max(closing, 1e-3) if closing > 1e-3 else np.inf
-                        follower = ev if lon_e >= 0 else v_along
-                        time_gap = gap_pos / max(follower, 1.0)
-                        a_t = max(ttc_margin_s - ttc, 0.0)
-                        a_g = max(headway_s - time_gap, 0.0)
-                        pen = a_t * a_t + a_g * a_g
-                        ttc_min[b] = min(ttc_min[b], ttc)
-                        pen_max[b] = max(pen_max[b], pen)
+                # time-to-collision and time gap, in the ego frame
+                lon_e = dx * cos1 + dy * sin1
+                lat_e = -dx * sin1 + dy * cos1
+                gap = abs(lon_e) - l1 - ph_l
+                if abs(lat_e) < w1 + ph_w + margin_lat and gap > -1e3:
+                    v_along = v_o * math.cos(oh - ex_h)
+                    closing = ev - v_along if lon_e >= 0 else v_along - ev
+                    gap_pos = max(gap, 0.05)
+                    ttc = gap_pos / max(closing, 1e-3) if closing > 1e-3 else np.inf
+                    follower = ev if lon_e >= 0 else v_along
+                    time_gap = gap_pos / max(follower, 1.0)
+                    a_t = max(ttc_margin_s - ttc, 0.0)
+                    a_g = max(headway_s - time_gap, 0.0)
+                    pen = a_t * a_t + a_g * a_g
+                    ttc_min[b] = min(ttc_min[b], ttc)
+                    pen_max[b] = max(pen_max[b], pen)
     return collides, pen_max, ttc_min
 
 

@@ -134,8 +134,8 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
 
 @pytest.mark.parametrize("seed", range(12))
 def test_compiled_interaction_check_matches_the_array_form(seed):
-    """Collisions, TTC cost and minimum TTC of random edges against random road users, bit for bit: with and
-    without RSS, oncoming checks, follower allowances, crashed road users and speed profiles."""
+    """Collisions, TTC cost and minimum TTC of random edges against random road users: with and without RSS,
+    oncoming checks, follower allowances, crashed road users and speed profiles."""
     from interaction_reference import interaction_terms_arrays
 
     from planner._costs import interaction_terms
@@ -169,8 +169,11 @@ def test_compiled_interaction_check_matches_the_array_form(seed):
     args = (traj, valid, k_index, pred_xy, o_h, o_v, half, np.array([2.5, 1.0]), exempt)
     got = interaction_terms(*args, **kw)
     want = interaction_terms_arrays(*args, **kw)
-    for g, w in zip(got, want, strict=True):
-        assert np.array_equal(g, w)
+    # bit-identical where numpy's sin / cos / hypot are libm's (this project's box); numpy's SIMD versions on other
+    # CPUs may differ in the last bit, hence the tolerance on the costs
+    assert np.array_equal(got[0], want[0])
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[2], want[2], rtol=1e-12, atol=1e-12)
     if seed == 0:
         assert np.any(want[0]) and not np.all(want[0]), "the scene should have both colliding and free edges"
 
