@@ -117,7 +117,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
                       margin_growth: float, dt: float, ttc_margin_s: float, headway_s: float,
                       stride: int = 2, pred_speed_t: FloatArray | None = None,
                       pred_crashed: BoolArray | None = None, rss: RSSParams | None = None,
-                      rss_allow: FloatArray | None = None) -> tuple[BoolArray, FloatArray, FloatArray]:
+                      rss_allow: FloatArray | None = None, rows: NDArray[np.intp] | None = None
+                      ) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Collision and time-to-collision margin of edges against predicted road users.
 
     Parameters
@@ -160,6 +161,10 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     rss_allow : ndarray of shape (N,), optional
         Per road user, the RSS deficit a follower may keep (:func:`follower_deficits`: the deficit it had at
         the decision); leaders get none.
+    rows : ndarray of int, optional
+        Compute the terms of these edges only (``exempt`` then has one row per entry). The road-user pre-filter
+        and the RSS pre-selection still see every edge, so each of these edges gets the result it gets when all
+        are checked: both bounds are taken over the whole batch.
 
     Returns
     -------
@@ -204,21 +209,21 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
             if rss_allow is not None:
                 rss_allow = rss_allow[keep]
     n_other = pred_xy.shape[0]
+    n_out = b if rows is None else rows.shape[0]
     if n_other == 0:
-        return np.zeros(b, dtype=bool), np.zeros(b), np.full(b, np.inf)
+        return np.zeros(n_out, dtype=bool), np.zeros(n_out), np.full(n_out, np.inf)
     cols = np.arange(0, n, stride)
     last = np.sum(valid, axis=1) - 1
-    sub = traj[:, cols]  # (B, n', 5)
-    sub_valid = valid[:, cols].copy()
-    kk = k_index[:, cols]
-    ex = exempt[:, :, cols]
-    # always include each edge's last sample (the node the next edge starts from)
-    rows = np.arange(b)
-    sub = np.concatenate([sub, traj[rows, last][:, None]], axis=1)
-    sub_valid = np.concatenate([sub_valid, np.ones((b, 1), dtype=bool)], axis=1)
-    kk = np.concatenate([kk, k_index[rows, last][:, None]], axis=1)
-    ex = np.concatenate([ex, exempt[rows, :, last][:, :, None]], axis=2)
+    every = np.arange(b)
+    # the checked samples, each edge's last one always included (the node the next edge starts from)
+    sub = np.concatenate([traj[:, cols], traj[every, last][:, None]], axis=1)  # (B, n', 5)
     ex_v = sub[..., 4]
+    if rows is not None:
+        sub, last, traj, valid, k_index = sub[rows], last[rows], traj[rows], valid[rows], k_index[rows]
+    out_rows = np.arange(n_out)
+    sub_valid = np.concatenate([valid[:, cols], np.ones((n_out, 1), dtype=bool)], axis=1)
+    kk = np.concatenate([k_index[:, cols], k_index[out_rows, last][:, None]], axis=1)
+    ex = np.concatenate([exempt[:, :, cols], exempt[out_rows, :, last][:, :, None]], axis=2)
     # the ego's acceleration at each checked sample (forward difference of the plan's speed)
     v_all = traj[..., 4]
     acc_all = np.zeros_like(v_all)
@@ -226,7 +231,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         acc_all[:, :-1] = np.diff(v_all, axis=1) / dt
         acc_all[:, -1] = acc_all[:, -2]
         acc_all = np.where(valid, acc_all, 0.0)
-    ex_a = np.concatenate([acc_all[:, cols], acc_all[rows, np.maximum(last - 1, 0)][:, None]], axis=1)
+    ex_a = np.concatenate([acc_all[:, cols], acc_all[out_rows, np.maximum(last - 1, 0)][:, None]], axis=1)
     if rss is not None:  # cheap pre-selection: within reach of the largest RSS distance of the scene
         v_max = float(np.max(ex_v)) if ex_v.size else 0.0
         v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \

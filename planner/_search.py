@@ -802,20 +802,20 @@ class PrimitivePlanner:
         end_th = traj[rows, last, 3]
         lane_end, r_end, h_end, end_on_road = self._nearest_lane(end_xy, end_th)
         keep &= end_on_road
-        # the interaction check (the costliest step) runs only on edges that passed the checks above: each
-        # edge's result depends on that edge alone, so the survivors' results are the same
+        # the interaction check (the costliest step) computes only the edges that passed the checks above; its
+        # road-user pre-filter still sees them all, so the survivors get the results of a check of every edge
         live = np.flatnonzero(keep)
         if live.size == 0:
             return []
         pred = ctx.prediction
         exempt = self._exempt(ctx, traj[live], par[live], live.size, n_steps)
         collides, ttc_live, _ = interaction_terms(
-            traj[live], valid[live], k_index[live], pred.xy, pred.heading, pred.speed,
+            traj, valid, k_index, pred.xy, pred.heading, pred.speed,
             np.column_stack([pred.length, pred.width]) / 2.0, np.array([ctx.state.ego_length,
                                                                       ctx.state.ego_width]) / 2.0,
             exempt, margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth,
             dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
-            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow)
+            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow, rows=live)
         keep[live[collides]] = False
         if not np.any(keep):
             return []

@@ -174,6 +174,11 @@ def test_compiled_interaction_check_matches_the_array_form(seed):
     assert np.array_equal(got[0], want[0])
     np.testing.assert_allclose(got[1], want[1], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got[2], want[2], rtol=1e-12, atol=1e-12)
+    # a subset of the edges gets exactly its rows of the whole batch's result (the pre-filters see every edge)
+    rows = np.flatnonzero(rng.random(b) < 0.5)
+    part = interaction_terms(*args[:-1], exempt[rows], **kw, rows=rows)
+    for g, p in zip(got, part, strict=True):
+        assert np.array_equal(g[rows], p)
     if seed == 0:
         assert np.any(want[0]) and not np.all(want[0]), "the scene should have both colliding and free edges"
 
