@@ -176,6 +176,17 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         Smallest time-to-collision [s] (inf when nobody is closing in).
     """
     b, n = valid.shape
+    # the ego's acceleration at each sample (forward difference of the plan's speed)
+    v_all = traj[..., 4]
+    acc_all = np.zeros_like(v_all)
+    if v_all.shape[1] > 1:
+        acc_all[:, :-1] = np.diff(v_all, axis=1) / dt
+        acc_all[:, -1] = acc_all[:, -2]
+        acc_all = np.where(valid, acc_all, 0.0)
+    # bounds over the batch: the ego's largest acceleration, the road users' largest predicted speed
+    a_up = max(float(np.max(acc_all, initial=0.0)), 0.0)
+    v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
+        float(np.max(pred_speed, initial=0.0))
     if pred_xy.shape[0] > 0:
         # coarse pre-filter: road users that come near any edge at a few common samples
         probe = np.unique(np.linspace(0, n - 1, 5).round().astype(np.intp))
@@ -185,7 +196,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         gap = np.sqrt(g_xy[..., 0] ** 2 + g_xy[..., 1] ** 2)
         step = (np.max(np.diff(probe)) if probe.shape[0] > 1 else 1) * dt
         v_ego = float(np.max(traj[..., 4]))
-        v_max = v_ego + float(np.max(pred_speed))
+        v_max = v_ego + v_o_max
         # per road user: the TTC term needs gap < ttc_margin * closing speed, the headway term
         # gap < headway * follower speed; closing speed along the ego's heading is bounded per sample
         o_h0 = pred_heading[:, k_index[:, probe]]  # (N, B, p)
@@ -194,9 +205,9 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
             + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
             + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
-            + headway_s * max(v_ego, float(np.max(pred_speed)))
-        if rss is not None:  # a leader standing still must be seen from the ego's RSS distance
-            slack = slack + rss.response_s * v_ego + v_ego * v_ego / (2.0 * rss.ego_brake) + rss.min_gap
+            + headway_s * max(v_ego, v_o_max)
+        if rss is not None:  # every road user within an RSS distance of the scene must be seen
+            slack = slack + _rss_reach(v_ego, a_up, v_o_max, rss)
         near = np.any(gap <= slack[:, None, None], axis=(1, 2))
         if not np.all(near):
             keep = np.flatnonzero(near)
@@ -224,21 +235,13 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     sub_valid = np.concatenate([valid[:, cols], np.ones((n_out, 1), dtype=bool)], axis=1)
     kk = np.concatenate([k_index[:, cols], k_index[out_rows, last][:, None]], axis=1)
     ex = np.concatenate([exempt[:, :, cols], exempt[out_rows, :, last][:, :, None]], axis=2)
-    # the ego's acceleration at each checked sample (forward difference of the plan's speed)
-    v_all = traj[..., 4]
-    acc_all = np.zeros_like(v_all)
-    if v_all.shape[1] > 1:
-        acc_all[:, :-1] = np.diff(v_all, axis=1) / dt
-        acc_all[:, -1] = acc_all[:, -2]
-        acc_all = np.where(valid, acc_all, 0.0)
+    if rows is not None:
+        acc_all = acc_all[rows]
     ex_a = np.concatenate([acc_all[:, cols], acc_all[out_rows, np.maximum(last - 1, 0)][:, None]], axis=1)
     if rss is not None:  # cheap pre-selection: within reach of the largest RSS distance of the scene
         v_max = float(np.max(ex_v)) if ex_v.size else 0.0
-        v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
-            float(np.max(pred_speed, initial=0.0))
-        rss_reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
-                        v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
-            + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
+        rss_reach = _rss_reach(v_max, a_up, v_o_max, rss) + float(np.hypot(*ego_half)) \
+            + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
         params = np.array([rss.response_s, rss.ego_brake, rss.other_brake, rss.follower_response_s,
                            rss.follower_brake, rss.ego_max_brake, rss.min_gap, rss.follower_exit_s, rss_reach])
     else:
@@ -251,6 +254,23 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(speed_t), c(crashed), c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
         margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s)
+
+
+def _rss_reach(v_ego: float, a_up: float, v_other: float, rss: RSSParams) -> float:
+    """Upper bound [m] of every RSS distance of a scene (bumper to bumper), from its speed and acceleration bounds.
+
+    The ego accelerates by at most ``a_up`` during its response time, so it covers at most
+    ``v ρ + a_up ρ² / 2`` and then brakes from ``v + a_up ρ``; a follower (or an oncoming road user) at up to
+    ``v_other`` adds its own response and braking distance: the sum bounds the leader, the follower and the
+    oncoming checks of :mod:`planner._safety` alike. (mplib 0.5 took the larger of the two terms and left out the
+    acceleration, which was not a bound: an edge accelerating towards a standing leader about 60 m ahead could
+    go unchecked.)
+    """
+    rho = rss.response_s
+    v_end = v_ego + a_up * rho
+    ego = v_ego * rho + 0.5 * a_up * rho * rho + v_end * v_end / (2.0 * rss.ego_brake)
+    other = v_other * rss.follower_response_s + v_other * v_other / (2.0 * rss.follower_brake)
+    return ego + other + rss.min_gap
 
 
 _WARM = False

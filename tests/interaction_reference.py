@@ -1,8 +1,10 @@
-"""Oracle of the planner's interaction check: mplib 0.5's array implementation, kept verbatim.
+"""Oracle of the planner's interaction check: mplib 0.5's array implementation.
 
 ``planner._costs.interaction_terms`` now runs its per-triple terms in a compiled kernel that performs the same
-floating-point operations in the same order; ``tests/test_planner_safety.py`` checks that both give identical
-results on random scenes.
+floating-point operations in the same order; ``tests/test_planner_safety.py`` checks that both give the same
+results on random scenes. ``bounds="0.6"`` (the default) uses mplib 0.6's speed bounds of the road-user
+pre-filter and the RSS pre-selection (:func:`planner._costs._rss_reach`: they include the ego's acceleration
+during its response time and add the follower's distance); ``bounds="0.5"`` is mplib 0.5 verbatim.
 """
 # ruff: noqa
 
@@ -20,7 +22,8 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
                       margin_growth: float, dt: float, ttc_margin_s: float, headway_s: float,
                       stride: int = 2, pred_speed_t: FloatArray | None = None,
                       pred_crashed: BoolArray | None = None, rss: RSSParams | None = None,
-                      rss_allow: FloatArray | None = None) -> tuple[BoolArray, FloatArray, FloatArray]:
+                      rss_allow: FloatArray | None = None, bounds: str = "0.6"
+                      ) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Collision and time-to-collision margin of edges against predicted road users.
 
     Parameters
@@ -74,6 +77,16 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
         Smallest time-to-collision [s] (inf when nobody is closing in).
     """
     b, n = valid.shape
+    v_all0 = traj[..., 4]
+    acc0 = np.zeros_like(v_all0)
+    if v_all0.shape[1] > 1:
+        acc0[:, :-1] = np.diff(v_all0, axis=1) / dt
+        acc0[:, -1] = acc0[:, -2]
+        acc0 = np.where(valid, acc0, 0.0)
+    a_up = max(float(np.max(acc0, initial=0.0)), 0.0)
+    v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
+        float(np.max(pred_speed, initial=0.0))
+    new_bounds = bounds == "0.6"
     if pred_xy.shape[0] > 0:
         # coarse pre-filter: road users that come near any edge at a few common samples
         probe = np.unique(np.linspace(0, n - 1, 5).round().astype(np.intp))
@@ -83,7 +96,7 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
         gap = np.sqrt(g_xy[..., 0] ** 2 + g_xy[..., 1] ** 2)
         step = (np.max(np.diff(probe)) if probe.shape[0] > 1 else 1) * dt
         v_ego = float(np.max(traj[..., 4]))
-        v_max = v_ego + float(np.max(pred_speed))
+        v_max = v_ego + (v_o_max if new_bounds else float(np.max(pred_speed)))
         # per road user: the TTC term needs gap < ttc_margin * closing speed, the headway term
         # gap < headway * follower speed; closing speed along the ego's heading is bounded per sample
         o_h0 = pred_heading[:, k_index[:, probe]]  # (N, B, p)
@@ -92,8 +105,10 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
             + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
             + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
-            + headway_s * max(v_ego, float(np.max(pred_speed)))
-        if rss is not None:  # a leader standing still must be seen from the ego's RSS distance
+            + headway_s * max(v_ego, v_o_max if new_bounds else float(np.max(pred_speed)))
+        if rss is not None and new_bounds:
+            slack = slack + _reach(v_ego, a_up, v_o_max, rss)
+        elif rss is not None:  # a leader standing still must be seen from the ego's RSS distance
             slack = slack + rss.response_s * v_ego + v_ego * v_ego / (2.0 * rss.ego_brake) + rss.min_gap
         near = np.any(gap <= slack[:, None, None], axis=(1, 2))
         if not np.all(near):
@@ -151,7 +166,8 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
     if rss is not None:
         collides |= rss_violations_arrays(d, o_h, ex_h, ex_v, ex_a, kk, sub_valid, ex, pred_speed, pred_speed_t,
                                     pred_half, ego_half, pred_crashed, margin_lat, rss, rss_allow, dt,
-                                    dist2=dist2, pred_heading=pred_heading)
+                                    dist2=dist2, pred_heading=pred_heading,
+                                    a_up=a_up if new_bounds else None, v_o_all=v_o_max)
     # time-to-collision and time gap in the ego frame, for road users in the ego's path
     c, s = np.cos(ex_h), np.sin(ex_h)
     lon = d[..., 0] * c + d[..., 1] * s
@@ -186,8 +202,8 @@ def rss_violations_arrays(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v
                     kk: NDArray[np.intp], sub_valid: BoolArray, ex: BoolArray, pred_speed: FloatArray,
                     pred_speed_t: FloatArray | None, pred_half: FloatArray, ego_half: FloatArray,
                     pred_crashed: BoolArray | None, margin_lat: float, rss: RSSParams,
-                    allow: FloatArray | None, dt: float, *, dist2: FloatArray, pred_heading: FloatArray
-                    ) -> BoolArray:
+                    allow: FloatArray | None, dt: float, *, dist2: FloatArray, pred_heading: FloatArray,
+                    a_up: float | None = None, v_o_all: float = 0.0) -> BoolArray:
     """Edges (B,) that break the RSS safe distance at some checked sample (see :mod:`planner._safety`).
 
     Longitudinal and lateral positions are measured in each road user's own frame (its heading is its lane's
@@ -202,9 +218,13 @@ def rss_violations_arrays(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v
     v_max = float(np.max(ex_v)) if ex_v.size else 0.0
     v_o_max = float(np.max(pred_speed_t)) if pred_speed_t is not None and pred_speed_t.size else \
         float(np.max(pred_speed, initial=0.0))
-    reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
-                v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
-        + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
+    if a_up is not None:  # bounds over every road user, before the pre-filter
+        reach = _reach(v_max, a_up, v_o_all, rss) + float(np.hypot(*ego_half)) \
+            + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
+    else:
+        reach = max(v_max * rss.response_s + v_max * v_max / (2.0 * rss.ego_brake),
+                    v_o_max * rss.follower_response_s + v_o_max * v_o_max / (2.0 * rss.follower_brake)) \
+            + rss.min_gap + float(np.hypot(*ego_half)) + float(np.max(pred_half[:, 0], initial=0.0)) + 5.0
     ib, io, it = np.nonzero((dist2 <= reach * reach) & sub_valid[:, None, :] & ~ex)
     if ib.size == 0:
         return out
@@ -265,3 +285,12 @@ def rss_violations_arrays(d: FloatArray, o_h: FloatArray, ex_h: FloatArray, ex_v
     unsafe = np.where(lon_r < 0.0, d_lead, d_follow) - gap > allowance
     out[ib[unsafe]] = True
     return out
+
+
+def _reach(v_ego, a_up, v_other, rss):
+    """mplib 0.6's bound of every RSS distance (a copy of planner._costs._rss_reach)."""
+    rho = rss.response_s
+    v_end = v_ego + a_up * rho
+    ego = v_ego * rho + 0.5 * a_up * rho * rho + v_end * v_end / (2.0 * rss.ego_brake)
+    other = v_other * rss.follower_response_s + v_other * v_other / (2.0 * rss.follower_brake)
+    return ego + other + rss.min_gap

@@ -183,6 +183,39 @@ def test_compiled_interaction_check_matches_the_array_form(seed):
         assert np.any(want[0]) and not np.all(want[0]), "the scene should have both colliding and free edges"
 
 
+def test_rss_bound_covers_an_edge_accelerating_towards_a_standing_leader():
+    """An edge accelerating at 5 m/s² reaches 25 m/s with a standing car 80 m (bumper to bumper) ahead in lane.
+    RSS needs 84.3 m: the ego keeps accelerating for its 0.4 s response, then brakes at 5 m/s² from 27 m/s.
+    mplib 0.5's pre-selection bound left out that acceleration (83.7 m between centres, here 85 m), so the pair
+    went unchecked and the edge passed."""
+    from interaction_reference import interaction_terms_arrays
+
+    from planner._costs import interaction_terms
+    from planner._safety import RSSParams
+
+    dt, n = 0.1, 11
+    t = np.arange(n) * dt
+    v = 20.0 + 5.0 * t
+    x = 20.0 * t + 2.5 * t**2
+    traj = np.stack([t, x, np.zeros(n), np.zeros(n), v], axis=-1)[None]
+    lead_x = x[-1] + 85.0  # centre distance: 80 m bumper gap plus two half-lengths of 2.5 m
+    k = 20
+    pred_xy = np.tile([lead_x, 0.0], (1, k, 1))
+    rss = RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0, 1.5)
+    need = float(rss_safe_distance(np.array(25.0), np.array(5.0), np.array(0.0), response_s=0.4, rear_brake=5.0,
+                                   min_gap=1.0))
+    assert need == pytest.approx(84.3, abs=0.05) and need > 80.0
+    args = (traj, np.ones((1, n), dtype=bool), np.arange(n)[None], pred_xy, np.zeros((1, k)), np.zeros(1),
+            np.array([[2.5, 1.0]]), np.array([2.5, 1.0]), np.zeros((1, 1, n), dtype=bool))
+    kw = dict(margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=dt, ttc_margin_s=2.0, headway_s=0.6,
+              pred_speed_t=np.zeros((1, k)), rss=rss)
+    assert interaction_terms(*args, **kw)[0][0], "the RSS violation must be found"
+    assert not interaction_terms_arrays(*args, **kw, bounds="0.5")[0][0], "mplib 0.5 missed it"
+    assert interaction_terms_arrays(*args, **kw)[0][0]
+    far = (traj, *args[1:3], pred_xy + np.array([10.0, 0.0]), *args[4:])  # 90 m: safe under both
+    assert not interaction_terms(*far, **kw)[0][0]
+
+
 # --- WorldState validation ----------------------------------------------------------------------
 @pytest.mark.parametrize("ego, field", [((np.nan, 4.0, 0.0, 20.0), "x"), ((100.0, 4.0, np.nan, 20.0), "theta"),
                                         ((100.0, 4.0, 0.0, np.inf), "v"), ((100.0, 4.0, 0.0, 1e6), "v")])
