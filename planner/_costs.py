@@ -263,8 +263,8 @@ def _rss_reach(v_ego: float, a_up: float, v_other: float, rss: RSSParams) -> flo
     ``v ρ + a_up ρ² / 2`` and then brakes from ``v + a_up ρ``; a follower (or an oncoming road user) at up to
     ``v_other`` adds its own response and braking distance: the sum bounds the leader, the follower and the
     oncoming checks of :mod:`planner._safety` alike. (mplib 0.5 took the larger of the two terms and left out the
-    acceleration, which was not a bound: an edge accelerating towards a standing leader about 60 m ahead could
-    go unchecked.)
+    acceleration, which was not a bound: an edge accelerating at 5 m/s² to 25 m/s with a standing car 80 m ahead,
+    where RSS needs 84.3 m, went unchecked.)
     """
     rho = rss.response_s
     v_end = v_ego + a_up * rho
