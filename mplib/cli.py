@@ -78,6 +78,34 @@ def _command_of(argv: Sequence[str]) -> str:
     return next((a for a in argv if not a.startswith("-")), "mplib")
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in the chain of causes of ``exc``."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
+def _interrupted(argv: Sequence[str] | None) -> int:
+    """Report an interrupt on one line and return (or, for the process's own command line, exit with) 130."""
+    _sys.stderr.write("mplib: interrupted\n")
+    if argv is None:
+        # Every cleanup (temporary files) ran while the exception unwound. Exit now: an interrupt that hit
+        # a compiled module's init leaves CPython's "unhandled KeyboardInterrupt" flag set, which would make
+        # a normal exit kill the process with SIGINT (status -2) despite the 130 returned here.
+        for stream in (_sys.stdout, _sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        _os._exit(130)
+    return 130
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (0, 2 or 130)."""
     if _signal.getsignal(_signal.SIGINT) is _early_interrupt:
@@ -117,24 +145,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             _sys.stdout.write(_cliutil.error_json(command, message, kind) + "\n")
         return _cliutil.EXIT_ERROR
     except KeyboardInterrupt:
-        _sys.stderr.write("mplib: interrupted\n")
-        if argv is None:
-            # Every cleanup (temporary files) ran while the exception unwound. Exit now: an interrupt that hit
-            # a compiled module's init leaves CPython's "unhandled KeyboardInterrupt" flag set, which would make
-            # a normal exit kill the process with SIGINT (status -2) despite the 130 returned here.
-            for stream in (_sys.stdout, _sys.stderr):
-                try:
-                    stream.flush()
-                except (OSError, ValueError):
-                    pass
-            _os._exit(130)
-        return 130
+        return _interrupted(argv)
     except BrokenPipeError:  # `mplib inspect | head`: the reader left; not an error of ours
         try:
             _sys.stdout = open(_os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
         except OSError:
             pass
         return 0
+    except Exception as exc:  # an interrupt the interpreter wrapped (a Ctrl-C inside a class body's __set_name__)
+        if not _caused_by_interrupt(exc):
+            raise
+        return _interrupted(argv)
     finally:
         if argv is None:  # the process's own command line: a Ctrl-C while Python shuts down must not kill it
             _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # with -2 and no word (the work is done by now)

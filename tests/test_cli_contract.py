@@ -256,3 +256,42 @@ def test_atomic_write_gives_the_umask_mode(tmp_path) -> None:
         os.umask(old)
     assert stat.S_IMODE(out.stat().st_mode) == 0o644  # not mkstemp's 0600
     assert [p.name for p in tmp_path.iterdir()] == ["lib.json"]  # no temporary file left
+
+
+def test_an_interrupt_wrapped_by_the_interpreter_exits_130(monkeypatch, capsys):
+    """A Ctrl-C that lands in a class body's ``__set_name__`` (a dataclass being defined while a handler imports)
+    reaches the CLI as ``RuntimeError`` caused by ``KeyboardInterrupt``; it is still an interrupt (seen in CI)."""
+    import mplib.cli as cli
+
+    def handler(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("Error calling __set_name__ on 'Field' instance 'cuts'") from exc
+
+    real = cli.build_parser
+
+    def parser_calling(func):
+        def build():
+            p = real()
+            parse = p.parse_args
+
+            def parse_args(argv):
+                ns = parse(argv)
+                ns.func = func
+                return ns
+
+            p.parse_args = parse_args
+            return p
+        return build
+
+    monkeypatch.setattr(cli, "build_parser", parser_calling(handler))
+    assert cli.main(["inspect", "x.json"]) == 130
+    assert capsys.readouterr().err == "mplib: interrupted\n"
+
+    def broken(args):
+        raise RuntimeError("a real bug")
+
+    monkeypatch.setattr(cli, "build_parser", parser_calling(broken))
+    with pytest.raises(RuntimeError, match="a real bug"):
+        cli.main(["inspect", "x.json"])
