@@ -31,7 +31,13 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from planner._safety import CRASH_STOP_TIME, RSSParams, rss_safe_distance, stopping_distance
+from planner._safety import (
+    RSSParams,
+    rss_safe_distance,
+    rss_safe_distance_one,
+    stopping_distance,
+    stopping_distance_one,
+)
 
 __all__ = ["integral", "kinematic_terms", "interaction_terms"]
 
@@ -290,7 +296,7 @@ def warm_up_kernels() -> None:
     n = 1
     _integrate_idm(np.zeros(n), 1.0, np.full((n, 2), n, dtype=np.intp), np.zeros((n, 2), dtype=bool),
                    np.ones((n, 2)), np.array([IDM_DEFAULTS]), np.ones(n), np.ones(n), np.ones(n, dtype=bool),
-                   np.zeros(n, dtype=bool), 1, IDM_STEP, IDM_STEP**2)
+                   np.zeros(n, dtype=bool), 1, IDM_STEP)
     traj = np.array([[[0.0, 0.0, 0.0, 0.0, 10.0], [0.1, 1.0, 0.0, 0.0, 10.0], [0.2, 2.0, 0.0, 0.0, 10.0]]])
     rss = RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0)
     interaction_terms(traj, np.ones((1, 3), dtype=bool), np.arange(3)[None, :], np.array([[[8.0, 0.0]] * 3]),
@@ -298,28 +304,6 @@ def warm_up_kernels() -> None:
                       np.zeros((1, 1, 3), dtype=bool), margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=0.1,
                       ttc_margin_s=2.0, headway_s=0.6, rss=rss)
     _WARM = True
-
-
-@numba.njit(cache=True, inline="always")
-def _stopping_distance(v: float, brake: float, crashed: bool) -> float:  # pragma: no cover - compiled
-    """:func:`planner._safety.stopping_distance` of one speed."""
-    v = max(v, 0.0)
-    d = v * v / (2.0 * brake)
-    if crashed:
-        d = min(d, v * CRASH_STOP_TIME)
-    return d
-
-
-@numba.njit(cache=True, inline="always")
-def _safe_distance(v_rear: float, a: float, d_front_stop: float, rho: float, rear_brake: float,
-                   min_gap: float) -> float:  # pragma: no cover - compiled
-    """:func:`planner._safety.rss_safe_distance` of one pair."""
-    v = max(v_rear, 0.0)
-    v_end = v + a * rho
-    d_resp = v * v / (2.0 * max(-a, 1e-9)) if v_end < 0.0 else v * rho + 0.5 * a * rho * rho
-    v_end = max(v_end, 0.0)
-    d = d_resp + v_end * v_end / (2.0 * rear_brake) - d_front_stop
-    return max(d, 0.0) + min_gap
 
 
 @numba.njit(cache=True)
@@ -385,8 +369,8 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                         if oncoming and cos_rel < -0.5 and lon > 0.0:  # both must stop before meeting
                             ext = l1 * ac + w1 * asn
                             gap_o = lon - ext - ph_l
-                            need = _safe_distance(ev * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
-                                + _safe_distance(v_o, 0.0, 0.0, rss[3], rss[4], 0.0)
+                            need = rss_safe_distance_one(ev * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
+                                + rss_safe_distance_one(v_o, 0.0, 0.0, rss[3], rss[4], 0.0)
                             if gap_o < need:
                                 collides[b] = True
                         if cos_rel > 0.5:
@@ -394,12 +378,12 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                             gap = abs(lon) - lon_ext - ph_l
                             v_e = ev * cos_rel
                             if lon < 0.0:  # the road user ahead: the ego follows its plan, then brakes
-                                need = _safe_distance(v_e, ex_a[b, t], _stopping_distance(v_o, rss[2], crashed[i]),
-                                                      rss[0], rss[1], rss[6])
+                                d_stop = stopping_distance_one(v_o, rss[2], crashed[i])
+                                need = rss_safe_distance_one(v_e, ex_a[b, t], d_stop, rss[0], rss[1], rss[6])
                                 allowance = 0.0
                             else:  # a new follower: it responds late while the ego may brake hard
-                                need = _safe_distance(v_o, 0.0, _stopping_distance(v_e, rss[5], False),
-                                                      rss[3], rss[4], rss[6])
+                                d_stop = stopping_distance_one(v_e, rss[5], False)
+                                need = rss_safe_distance_one(v_o, 0.0, d_stop, rss[3], rss[4], rss[6])
                                 allowance = 0.0
                                 if use_allow:
                                     fade = min(max(1.0 - t_abs / rss[7], 0.0), 1.0)

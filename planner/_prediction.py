@@ -333,11 +333,10 @@ IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0,
 IDM_STEP = 0.25  # [s] integration step of the IDM prediction
 
 
-
 @numba.njit(cache=True)
 def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: NDArray[np.bool_], off: FloatArray,
                    params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray, is_idm: NDArray[np.bool_],
-                   crashed: NDArray[np.bool_], n_q: int, step: float, step2: float
+                   crashed: NDArray[np.bool_], n_q: int, step: float
                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled (covered through predict_idm)
     """Integrate IDM: travelled distance and speed (N + 1, n_q + 1) on the ``step`` grid; row N is the ego.
 
@@ -346,6 +345,7 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
     saves the ~15 small-array calls per step that dominated the prediction's cost.
     """
     n = v0.shape[0]
+    step2 = step * step  # the array form's step**2: one correctly rounded product either way
     dist = np.zeros((n + 1, n_q + 1))
     speed = np.zeros((n + 1, n_q + 1))
     for q in range(n_q + 1):
@@ -543,7 +543,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     # smooth on that scale
     n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
     dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, params, tgt, sqrt_ab,
-                                     is_idm, crashed, n_q, IDM_STEP, IDM_STEP**2)
+                                     is_idm, crashed, n_q, IDM_STEP)
     j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
     w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
     dist = dist_g[:n, j] * (1.0 - w) + dist_g[:n, j + 1] * w

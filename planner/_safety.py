@@ -65,10 +65,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["RSSParams", "rss_safe_distance", "stopping_distance"]
+__all__ = ["RSSParams", "rss_safe_distance", "rss_safe_distance_one", "stopping_distance", "stopping_distance_one"]
 
 FloatArray = NDArray[np.float64]
 
@@ -167,3 +168,27 @@ def rss_safe_distance(v_rear: FloatArray, a_rear: FloatArray, d_front_stop: Floa
     v_end = np.maximum(v_end, 0.0)
     d = d_resp + v_end * v_end / (2.0 * rear_brake) - np.asarray(d_front_stop, dtype=np.float64)
     return np.asarray(np.maximum(d, 0.0) + min_gap)
+
+
+# The same two formulas on one pair, compiled for the interaction kernel (planner._costs): the same floating-point
+# operations in the same order as the array forms above, which a test checks bit for bit.
+@numba.njit(cache=True, inline="always")
+def stopping_distance_one(v: float, brake: float, crashed: bool) -> float:  # pragma: no cover - compiled
+    """:func:`stopping_distance` of one speed."""
+    v = max(v, 0.0)
+    d = v * v / (2.0 * brake)
+    if crashed:
+        d = min(d, v * CRASH_STOP_TIME)
+    return d
+
+
+@numba.njit(cache=True, inline="always")
+def rss_safe_distance_one(v_rear: float, a: float, d_front_stop: float, rho: float, rear_brake: float,
+                          min_gap: float) -> float:  # pragma: no cover - compiled
+    """:func:`rss_safe_distance` of one pair (``rho``: the response time)."""
+    v = max(v_rear, 0.0)
+    v_end = v + a * rho
+    d_resp = v * v / (2.0 * max(-a, 1e-9)) if v_end < 0.0 else v * rho + 0.5 * a * rho * rho
+    v_end = max(v_end, 0.0)
+    d = d_resp + v_end * v_end / (2.0 * rear_brake) - d_front_stop
+    return max(d, 0.0) + min_gap

@@ -63,6 +63,22 @@ def test_rss_distance_analytic():
     assert float(stopping_distance(np.array(30.0), 6.0, np.array(True))) == pytest.approx(30.0)
 
 
+def test_scalar_rss_formulas_match_the_array_forms():
+    """The compiled one-pair formulas of the interaction kernel give the array forms' values bit for bit."""
+    from planner._safety import rss_safe_distance_one, stopping_distance_one
+
+    rng = np.random.default_rng(0)
+    v, a, d = rng.uniform(-2.0, 40.0, 500), rng.uniform(-9.0, 6.0, 500), rng.uniform(0.0, 80.0, 500)
+    crashed = rng.random(500) < 0.3
+    want = rss_safe_distance(v, a, d, response_s=0.4, rear_brake=5.0, min_gap=1.0)
+    got = np.array([rss_safe_distance_one(x, y, z, 0.4, 5.0, 1.0) for x, y, z in zip(v, a, d, strict=True)])
+    assert np.array_equal(got, want)
+    want = stopping_distance(v, 6.0, crashed)
+    got = np.array([stopping_distance_one(x, 6.0, bool(c)) for x, c in zip(v, crashed, strict=True)])
+    assert np.array_equal(got, want)
+    assert np.any(crashed & (v > 12.0)) and np.any(a * 0.4 + np.maximum(v, 0.0) < 0.0)  # both branches hit
+
+
 # --- prediction -----------------------------------------------------------------------------------
 def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
     x0 = float(base_state.ego[0]) + 100.0
@@ -126,7 +142,7 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     is_idm, crashed = rng.random(n) < 0.8, rng.random(n) < 0.1
     args = (v0, 22.0, lead, has, off, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
-    dist, speed = _integrate_idm(*args, IDM_STEP**2)
+    dist, speed = _integrate_idm(*args)
     ref_dist, ref_speed = _integrate_idm_arrays(*args)
     assert np.array_equal(dist, ref_dist) and np.array_equal(speed, ref_speed)
     assert np.all(speed >= 0.0) and np.all(np.diff(dist, axis=1) >= 0.0)
