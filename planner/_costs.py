@@ -25,6 +25,7 @@ Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -195,7 +196,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         float(np.max(pred_speed, initial=0.0))
     if pred_xy.shape[0] > 0:
         # coarse pre-filter: road users that come near any edge at a few common samples
-        probe = np.unique(np.linspace(0, n - 1, 5).round().astype(np.intp))
+        probe = _probe_columns(n)
         e_xy = traj[:, probe, 1:3]  # (B, p, 2)
         o_xy0 = pred_xy[:, k_index[:, probe]]  # (N, B, p, 2)
         g_xy = o_xy0 - e_xy[None]
@@ -260,6 +261,14 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(speed_t), c(crashed), c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
         margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s)
+
+
+@functools.lru_cache(maxsize=64)
+def _probe_columns(n: int) -> NDArray[np.intp]:
+    """Return the few samples (of ``n``) at which the road-user pre-filter of :func:`interaction_terms` looks."""
+    probe = np.unique(np.linspace(0, n - 1, 5).round().astype(np.intp))
+    probe.setflags(write=False)
+    return probe
 
 
 def _rss_reach(v_ego: float, a_up: float, v_other: float, rss: RSSParams) -> float:

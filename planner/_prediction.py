@@ -134,13 +134,21 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     index = other.target_lane_index or other.lane_index
     if dist is None:
         dist = v * times
-    if other.static or index is None or float(dist[-1]) <= 1e-6:
+    if other.static or index is None or float(np.max(np.abs(dist))) <= 1e-6:
         return np.tile([x, y], (k, 1)), np.full(k, theta)
     index = (index[0], index[1], int(index[2]))
     lane = network.get_lane(index)
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))
     s0, r0 = float(s0_arr), float(r0_arr)
     s = s0 + dist
+    if type(lane) is StraightLane and bool(np.all(s <= lane.length)):
+        # the common case, one straight lane over the whole horizon: the loop below, without its masks
+        dec = np.exp(-(times - 0.0) / tau_lateral)
+        r_line = 0.0 + (r0 - 0.0) * dec
+        slope = -(r0 - 0.0) * dec / (tau_lateral * max(v, 1e-3))
+        xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
+        head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
+        return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line
     travel: FloatArray = dist
     speed_cache: list[FloatArray] = []
 
@@ -331,6 +339,9 @@ IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0,
 
 
 IDM_STEP = 0.25  # [s] integration step of the IDM prediction
+#: [m/s] highway-env's ``Vehicle.MIN_SPEED``: its IDM vehicles reverse when closer to their leader than IDM's
+#: standstill gap (the interaction term outweighs the free term at v = 0), and the prediction lets them.
+MIN_SPEED = -40.0
 
 
 @numba.njit(cache=True)
@@ -358,7 +369,7 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
             acc_max, a_c = params[i, 0], params[i, 1]
             d0, t_w, delta = params[i, 3], params[i, 4], params[i, 5]
             v = speed[i, q - 1]
-            free = a_c * (1.0 - (v / tgt[i]) ** delta)
+            free = a_c * (1.0 - (max(v, 0.0) / tgt[i]) ** delta)  # IDMVehicle.acceleration: max(speed, 0)
             inter = np.inf
             for c in range(2):
                 if has[i, c]:
@@ -375,8 +386,18 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
             elif not is_idm[i]:
                 acc = 0.0
             d_new = dist[i, q - 1] + v * step + 0.5 * acc * step2
-            speed[i, q] = max(v + acc * step, 0.0)
-            dist[i, q] = max(d_new, dist[i, q - 1])  # a vehicle that stops within the step does not roll back
+            v_new = v + acc * step
+            if is_idm[i] and not crashed[i] and (v < 0.0 or (v_new < 0.0 and inter < free)):
+                # highway-env does not stop its IDM vehicles at v = 0: one closer to its leader than IDM's
+                # standstill gap backs up (a car that cut in at low speed, a queue's squeezed gaps; a reversing
+                # leader ran into the stopped ego at densities 2.5 and 3.0, seeds 141 and 317). Only the gap
+                # makes it back up: a car braking for target speed 0 (yielding) dithers about v = 0 in highway-env,
+                # which this coarse step would turn into a drift backwards
+                speed[i, q] = max(v_new, MIN_SPEED)
+                dist[i, q] = d_new
+            else:
+                speed[i, q] = max(v_new, 0.0)
+                dist[i, q] = max(d_new, dist[i, q - 1])  # a vehicle that stops within the step does not roll back
     return dist, speed
 
 
@@ -478,7 +499,8 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     its lane (as :func:`predict_vehicle` follows it), with its own parameters and target speed (capped by the
     lane's speed limit), behind the leader found at time 0 by :func:`_leaders` in its lane and, while it
     changes lanes, in its target lane (the smaller acceleration, as ``IDMVehicle.act``); the leader moves by
-    its own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX`` and speeds at 0.
+    its own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX``; speeds stop at 0,
+    except that an IDM vehicle closer to its leader than IDM's standstill gap backs up, as highway-env's do.
     A crashed vehicle brakes with ``a = −v`` (highway-env's ``clip_actions``). On a ``RegulatedRoad`` the
     road users that :func:`_yielders` finds in conflict yield (target speed 0), as the road's priority rules
     make them; those already yielding have target speed 0 in the snapshot. Other road users keep their speed.
@@ -514,9 +536,11 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     network = state.road.network
     kept = _in_range(state, max_range)
     n, k = len(kept), times.shape[0]
-    v0 = np.array([max(float(o.state[3]), 0.0) if not o.static else 0.0 for o in kept], dtype=np.float64)
     params = np.array([o.idm if o.idm is not None else IDM_DEFAULTS for o in kept], dtype=np.float64).reshape(n, 6)
     is_idm = np.array([o.idm is not None and not o.static and not o.crashed for o in kept], dtype=bool)
+    # an IDM vehicle may be backing up already (see MIN_SPEED); the others are taken at their speed, at least 0
+    v0 = np.array([0.0 if o.static else float(o.state[3]) if is_idm[i] else max(float(o.state[3]), 0.0)
+                   for i, o in enumerate(kept)], dtype=np.float64)
     crashed = np.array([o.crashed and not o.static for o in kept], dtype=bool)
     target = np.array([o.target_speed if o.target_speed is not None else o.state[3] for o in kept],
                       dtype=np.float64)

@@ -15,9 +15,11 @@ planner slows down *before* a curve or the end of the road, not in it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
@@ -34,6 +36,8 @@ __all__ = [
     "nearby_lanes",
     "route_lanes",
     "route_lane_chain",
+    "lane_table",
+    "nearest_lane",
 ]
 
 LaneIndex = tuple[str, str, int]
@@ -133,6 +137,118 @@ def lane_heading(lane: AbstractLane, s: FloatArray) -> FloatArray:
     return np.array([lane.heading_at(a) for a in s.ravel()], dtype=np.float64).reshape(s.shape)
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def lane_table(lanes: Sequence[AbstractLane]) -> FloatArray | None:
+    """Geometry of straight, sine and circular lanes as one table for :func:`nearest_lane`, or None.
+
+    Row j: ``[kind, start or centre (2), direction (2), lateral direction (2), heading, radius, start phase,
+    direction sign, length, width, amplitude, pulsation, phase]``, kind 0 for a :class:`StraightLane`, 1 for a
+    :class:`CircularLane`, 2 for a :class:`SineLane`. None when some lane is of another class: the caller then
+    uses the per-lane array functions above.
+    """
+    rows = np.zeros((len(lanes), 16))
+    for j, lane in enumerate(lanes):
+        if type(lane) is StraightLane or type(lane) is SineLane:
+            rows[j, 0] = 0.0 if type(lane) is StraightLane else 2.0
+            rows[j, 1:3] = lane.start
+            rows[j, 3:5] = lane.direction
+            rows[j, 5:7] = lane.direction_lateral
+            rows[j, 7] = float(lane.heading)
+            if type(lane) is SineLane:
+                rows[j, 13:16] = (float(lane.amplitude), float(lane.pulsation), float(lane.phase))
+        elif type(lane) is CircularLane:
+            rows[j, 0] = 1.0
+            rows[j, 1:3] = lane.center
+            rows[j, 8] = float(lane.radius)
+            rows[j, 9] = float(lane.start_phase)
+            rows[j, 10] = float(lane.direction)
+        else:
+            return None
+        rows[j, 11] = float(lane.length)
+        rows[j, 12] = float(lane.width_at(0.0))
+    return rows
+
+
+@numba.njit(cache=True)
+def _wrap(a: float) -> float:  # pragma: no cover - compiled
+    """``mplib.wrap_angle`` of one angle, the same operations."""
+    if a < -_PI or a >= _PI:
+        a = (a + _PI) % _TWO_PI - _PI
+        if a >= _PI:
+            a = -_PI
+    return a
+
+
+@numba.njit(cache=True)
+def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: FloatArray, margin: float,
+                 vehicle_length: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray,
+                                                 NDArray[np.bool_]]:  # pragma: no cover - compiled
+    """Nearest lane of each point (by ``|r| + 5 |heading error|``), its offset and heading error, on-road flag.
+
+    The compiled form of ``PrimitivePlanner._nearest_lane`` for roads of straight, sine and circular lanes
+    (:func:`lane_table`): the same formulas as :func:`lane_local` and :func:`lane_heading`, in the same
+    order, so that both give the same bits. ``boxes`` (L, 4) are the lanes' inflated bounding boxes
+    ``[xmin, ymin, xmax, ymax]``: a lane is only looked at for the points inside its box.
+
+    Returns
+    -------
+    lane : (P,) index of the lane (-1 if none); r : (P,) lateral offset to its centre [m]; herr : (P,) heading
+    error to it [rad]; on_road : (P,) the centre within some lane, ``margin`` tolerated [m].
+    """
+    n_p = xy.shape[0]
+    n_l = table.shape[0]
+    lane_id = np.full(n_p, -1, dtype=np.intp)
+    r_best = np.zeros(n_p)
+    h_best = np.zeros(n_p)
+    on_road = np.zeros(n_p, dtype=np.bool_)
+    for p in range(n_p):
+        x = xy[p, 0]
+        y = xy[p, 1]
+        best = np.inf
+        for j in range(n_l):
+            if x < boxes[j, 0] or x > boxes[j, 2] or y < boxes[j, 1] or y > boxes[j, 3]:
+                continue
+            length = table[j, 11]
+            d0 = x - table[j, 1]
+            d1 = y - table[j, 2]
+            if table[j, 0] == 0.0:
+                s = d0 * table[j, 3] + d1 * table[j, 4]
+                r = d0 * table[j, 5] + d1 * table[j, 6]
+                head = table[j, 7]
+            elif table[j, 0] == 2.0:
+                amp = table[j, 13]
+                puls = table[j, 14]
+                s = d0 * table[j, 3] + d1 * table[j, 4]
+                r = d0 * table[j, 5] + d1 * table[j, 6] - amp * math.sin(puls * s + table[j, 15])
+                sc = min(max(s, 0.0), length)
+                head = table[j, 7] + math.atan(amp * puls * math.cos(puls * sc + table[j, 15]))
+            else:
+                radius = table[j, 8]
+                phase = table[j, 9]
+                sign = table[j, 10]
+                phi = phase + _wrap(math.atan2(d1, d0) - phase)
+                s = sign * (phi - phase) * radius
+                r = sign * (radius - math.hypot(d0, d1))
+                sc = min(max(s, 0.0), length)
+                head = sign * sc / radius + phase + _PI / 2 * sign
+            inside = s >= -vehicle_length and s < length + vehicle_length
+            if inside and abs(r) <= table[j, 12] / 2 + margin:
+                on_road[p] = True
+            if not inside:
+                continue
+            herr = _wrap(theta[p] - head)
+            score = abs(r) + 5.0 * abs(herr)
+            if score < best:
+                best = score
+                lane_id[p] = j
+                r_best[p] = r
+                h_best[p] = herr
+    return lane_id, r_best, h_best, on_road
+
+
 def nearby_lanes(network: RoadNetwork, position: FloatArray, radius: float) -> list[tuple[LaneIndex, AbstractLane]]:
     """Lanes of a network that pass within ``radius`` of a position.
 
@@ -203,29 +319,7 @@ class ReferencePath:
         lateral : ndarray of shape (P,)
             Signed lateral distance, positive to the left of the path [m].
         """
-        xy = np.asarray(xy, dtype=np.float64)
-        pts = self.points
-        n_seg = pts.shape[0] - 1
-        d2 = (xy[:, 0:1] - pts[None, :, 0]) ** 2 + (xy[:, 1:2] - pts[None, :, 1]) ** 2  # (P, K)
-        k = np.argmin(d2, axis=1)
-        best_s = np.zeros(xy.shape[0])
-        best_lat = np.zeros(xy.shape[0])
-        best_d = np.full(xy.shape[0], np.inf)
-        # the two segments at the vertex (np.minimum / np.maximum: np.clip's call overhead showed in the profile)
-        for cand in (np.minimum(np.maximum(k - 1, 0), n_seg - 1), np.minimum(k, n_seg - 1)):
-            a = pts[cand]
-            seg = pts[cand + 1] - a
-            seg_len2 = np.maximum(np.sum(seg**2, axis=1), 1e-12)
-            d = xy - a
-            u = np.minimum(np.maximum((d[:, 0] * seg[:, 0] + d[:, 1] * seg[:, 1]) / seg_len2, 0.0), 1.0)
-            foot = a + u[:, None] * seg
-            dist = np.hypot(*(xy - foot).T)
-            cross = seg[:, 0] * d[:, 1] - seg[:, 1] * d[:, 0]
-            better = dist < best_d
-            best_d = np.where(better, dist, best_d)
-            best_s = np.where(better, self.s[cand] + u * (self.s[cand + 1] - self.s[cand]), best_s)
-            best_lat = np.where(better, np.where(cross >= 0, 1.0, -1.0) * dist, best_lat)
-        return best_s, best_lat
+        return _project(np.ascontiguousarray(xy, dtype=np.float64), self.points, self.s)
 
     def speed_at(self, s: FloatArray) -> FloatArray:
         """Return the reference speed at arc lengths ``s`` [m] (any shape) [m/s]."""
@@ -234,6 +328,46 @@ class ReferencePath:
     def heading_at(self, s: FloatArray) -> FloatArray:
         """Return the path heading at arc lengths ``s`` [m] (any shape) [rad]."""
         return np.interp(s, self.s, self.heading)
+
+
+@numba.njit(cache=True)
+def _project(xy: FloatArray, pts: FloatArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover
+    """:meth:`ReferencePath.project`, compiled: nearest vertex, then the closer of the two segments at it."""
+    n_p = xy.shape[0]
+    n_k = pts.shape[0]
+    n_seg = n_k - 1
+    best_s = np.zeros(n_p)
+    best_lat = np.zeros(n_p)
+    for p in range(n_p):
+        x = xy[p, 0]
+        y = xy[p, 1]
+        k = 0
+        d_min = np.inf
+        for i in range(n_k):
+            dx = x - pts[i, 0]
+            dy = y - pts[i, 1]
+            d2 = dx * dx + dy * dy
+            if d2 < d_min:
+                d_min = d2
+                k = i
+        best_d = np.inf
+        for c in range(2):
+            cand = min(max(k - 1, 0), n_seg - 1) if c == 0 else min(k, n_seg - 1)
+            a0 = pts[cand, 0]
+            a1 = pts[cand, 1]
+            g0 = pts[cand + 1, 0] - a0
+            g1 = pts[cand + 1, 1] - a1
+            seg_len2 = max(g0 * g0 + g1 * g1, 1e-12)
+            d0 = x - a0
+            d1 = y - a1
+            u = min(max((d0 * g0 + d1 * g1) / seg_len2, 0.0), 1.0)
+            dist = math.hypot(x - (a0 + u * g0), y - (a1 + u * g1))
+            cross = g0 * d1 - g1 * d0
+            if dist < best_d:
+                best_d = dist
+                best_s[p] = s[cand] + u * (s[cand + 1] - s[cand])
+                best_lat[p] = (1.0 if cross >= 0 else -1.0) * dist
+    return best_s, best_lat
 
 
 def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | None,

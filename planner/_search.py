@@ -40,10 +40,12 @@ the ego clears the junction instead of creeping into it.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from highway_env.road.lane import AbstractLane, StraightLane
 from numpy.typing import NDArray
 
 from mplib import MotionPrimitiveLibrary, to_kinematic, wrap_angle
@@ -56,7 +58,9 @@ from planner._road import (
     lane_heading,
     lane_local,
     lane_position,
+    lane_table,
     nearby_lanes,
+    nearest_lane,
     reference_path,
     route_lane_chain,
     route_lanes,
@@ -91,6 +95,8 @@ class SearchContext:
     lane_boxes : ndarray of shape (L, 4)
         Axis-aligned boxes ``[xmin, ymin, xmax, ymax]`` [m] around each nearby lane, inflated by its half
         width and a vehicle length (a cheap pre-test of the lane queries).
+    lane_geometry : ndarray of shape (L, 16) or None
+        The nearby lanes as :func:`planner._road.lane_table` (None: some lane is not straight, sine or circular).
     stop_s : float
         Largest reference-path arc length of the ego's centre on any edge [m] (a closed junction gate's
         stop line, see :mod:`planner._junction`; inf without one).
@@ -113,6 +119,7 @@ class SearchContext:
     prediction: Prediction
     exempt_follower: NDArray[np.bool_]
     lane_boxes: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
+    lane_geometry: FloatArray | None = None
     stop_s: float = math.inf
     gate: JunctionGate | None = None
     go_plan: FloatArray | None = None
@@ -179,7 +186,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             along = abs(float(wrap_angle(prediction.heading[i, 0] - lane_heading(ego_lane, s_o)))) < 0.25 * math.pi
             behind = along and abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0))
         exempt[i] = behind
-    boxes = np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4)
+    boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     allow = None
     rss = None
     if config.rss:
@@ -193,7 +200,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                   np.column_stack([prediction.length, prediction.width]) / 2.0, exempt,
                                   margin_lat=config.margin_lat, rss=rss)
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
-                        exempt_follower=exempt, lane_boxes=boxes, gate=gate, route_path=route_path,
+                        exempt_follower=exempt, lane_boxes=boxes,
+                        lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
                         rss_allow=allow, rss=rss)
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
@@ -315,6 +323,14 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _road_check_columns(n_steps: int) -> IntArray:
+    """Return the samples of an ``n_steps`` edge that the on-road check looks at: every third one and the last."""
+    cols = np.unique(np.concatenate([np.arange(0, n_steps, 3), [n_steps - 1]]))
+    cols.setflags(write=False)
+    return cols
 
 
 def _lane_box(lane: object) -> FloatArray:
@@ -506,6 +522,12 @@ class PrimitivePlanner:
         self._hmin = np.array([float(p.goal_min[0]) for p in self._prims])
         self._hmax = np.array([float(p.goal_max[0]) for p in self._prims])
         self._speed_grid_deep = [self._goal_grid(m, 1, cfg.n_goal_speed_deep) for m in range(len(self._prims))]
+        # the same grids as (M, n) tables, and the goal ranges as columns, for the vectorised edge table
+        self._head_table = np.array(self._head_grid).reshape(len(self._prims), -1)
+        self._speed_table = np.array(self._speed_grid).reshape(len(self._prims), -1)
+        self._speed_table_deep = np.array(self._speed_grid_deep).reshape(len(self._prims), -1)
+        self._slo = np.array([float(p.goal_min[1]) for p in self._prims])
+        self._shi = np.array([float(p.goal_max[1]) for p in self._prims])
         # log_prior_speed(m, v) = c_m - 0.5 ((v - mu_m) / sd_m)^2: recover c, mu, sd from three speeds once
         lp = np.stack([np.asarray(library.log_prior_speed(np.arange(len(self._prims)), v), dtype=np.float64)
                        for v in (0.0, 1.0, 2.0)])
@@ -732,6 +754,10 @@ class PrimitivePlanner:
         on_road : bool (P,) centre within some lane
         """
         ctx = self._ctx
+        if ctx.lane_geometry is not None:  # straight and circular lanes only: the compiled form
+            return nearest_lane(np.ascontiguousarray(xy, dtype=np.float64),
+                                np.ascontiguousarray(theta, dtype=np.float64), ctx.lane_geometry, ctx.lane_boxes,
+                                float(self.config.offroad_margin), float(AbstractLane.VEHICLE_LENGTH))
         p = xy.shape[0]
         best = np.full(p, np.inf)
         lane_id = np.full(p, -1, dtype=np.intp)
@@ -792,7 +818,7 @@ class PrimitivePlanner:
                                                    max_brake=cfg.emergency_decel)
         # on-road check every third sample (0.3 s: lateral motion is slow against a lane's half width) plus
         # each edge's end below
-        cols = np.unique(np.concatenate([np.arange(0, n_steps, 3), [n_steps - 1]]))
+        cols = _road_check_columns(n_steps)
         pts = traj[:, cols, 1:3].reshape(-1, 2)
         ths = traj[:, cols, 3].reshape(-1)
         _, _, _, on_road = self._nearest_lane(pts, ths)
@@ -875,7 +901,7 @@ class PrimitivePlanner:
         return out
 
     def _heading_targets(self, ctx: SearchContext, nodes: dict[str, list], pi: int, durs: FloatArray,
-                         side_lanes: bool) -> dict[float, FloatArray]:
+                         side_lanes: bool) -> FloatArray:
         """Road-relative heading goals Δθ of a node for each duration T [rad].
 
         For each T: the heading of the reference path where the ego will be after T (route following),
@@ -883,6 +909,7 @@ class PrimitivePlanner:
         that lines the ego up with that lane after T, tilted by ``Δy / (v T)`` towards its centre line
         (``Δy`` the lateral distance to it), which a following lane-aligned edge of similar duration
         turns back — a lane change in two primitives, a lane-centring correction for the ego's own lane.
+        Returns an array of shape (len(durs), n_targets): row q holds the goals of duration ``durs[q]``.
         """
         v = max(float(nodes["v"][pi]), 1.0)
         th = float(nodes["th"][pi])
@@ -898,15 +925,18 @@ class PrimitivePlanner:
             normal = np.array([-np.sin(th), np.cos(th)])
             for li in indices:
                 lane = ctx.state.road.network.get_lane(li)
-                s_l = float(lane_local(lane, xy)[0])
-                s_q = s_l + v * durs
-                h_l = wrap_angle(lane_heading(lane, s_q) - th)
-                centre = lane_position(lane, s_q, 0.0)  # (D, 2)
+                if type(lane) is StraightLane:  # lane_local / lane_heading / lane_position, inlined
+                    s_q = float((xy - lane.start) @ lane.direction) + v * durs
+                    h_l = np.full(durs.shape[0], float(wrap_angle(float(lane.heading) - th)))
+                    centre = lane.start + s_q[:, None] * lane.direction
+                else:
+                    s_q = float(lane_local(lane, xy)[0]) + v * durs
+                    h_l = wrap_angle(lane_heading(lane, s_q) - th)
+                    centre = lane_position(lane, s_q, 0.0)  # (D, 2)
                 dy = (centre - xy) @ normal
                 out.append(h_l)
                 out.append(h_l + np.minimum(np.maximum(dy / (v * durs), -0.2), 0.2))
-        table = np.stack(out, axis=1)  # (D, n_targets)
-        return {float(T): table[q] for q, T in enumerate(durs)}
+        return np.stack(out, axis=1)  # (D, n_targets)
 
     def _edges(self, ctx: SearchContext, nodes: dict[str, list], parents: list[int], depth: int
                ) -> tuple[IntArray, FloatArray, FloatArray, IntArray, FloatArray]:
@@ -928,35 +958,34 @@ class PrimitivePlanner:
             outside = np.maximum(self._hmin - need, 0.0) + np.maximum(need - self._hmax, 0.0)
             order = np.argsort(-(logp - 50.0 * outside), kind="stable")[:n_prim]
             remaining = cfg.horizon_s - float(nodes["k"][pi]) * cfg.dt
-            grids = {int(m): (self._dur_grid[m] if root else self._deep_duration(m, remaining)) for m in order}
-            all_durs = np.unique(np.concatenate(list(grids.values())))
+            # every (primitive, duration) pair of this node, in the order of ``order``, then of each grid
+            grids = [self._dur_grid[m] if root else self._deep_duration(m, remaining) for m in order.tolist()]
+            pair_t = np.concatenate(grids)
+            pair_m = np.repeat(order, [g.shape[0] for g in grids])
+            all_durs = np.unique(pair_t)
+            q = np.searchsorted(all_durs, pair_t)
             targets = self._heading_targets(ctx, nodes, pi, all_durs, side_lanes=root) \
-                if cfg.lane_aligned_goals else {float(T): np.zeros(0) for T in all_durs}
-            v_ref = dict(zip(all_durs.tolist(), (ctx.path.speed_at(float(nodes["s"][pi]) + v * all_durs) - v).tolist(),
-                             strict=True))
-            for m, durs in grids.items():
-                prim = self._prims[m]
-                base_h = self._head_grid[m] if root else np.zeros(0)
-                base_s = self._speed_grid[m] if root else self._speed_grid_deep[m]
-                h_lo, h_hi = float(prim.goal_min[0]), float(prim.goal_max[0])
-                s_lo, s_hi = float(prim.goal_min[1]), float(prim.goal_max[1])
-                for T in durs.tolist():
-                    # (np.minimum(np.maximum(...)) is np.clip without its per-call overhead, which showed in the
-                    # profile: this loop runs ~20 times per plan)
-                    heads = np.minimum(np.maximum(np.concatenate([base_h, targets[T]]), h_lo), h_hi)
-                    speeds = np.maximum(np.append(base_s, v_ref[T]), -v)
-                    if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
-                        speeds = np.minimum(speeds, max(v_ref[T], 0.0))
-                    speeds = np.minimum(np.maximum(speeds, s_lo), s_hi)
-                    n_h, n_s = heads.shape[0], speeds.shape[0]
-                    block = np.empty((n_h * n_s, 6))
-                    block[:, 0] = pi
-                    block[:, 1] = m
-                    block[:, 2] = T
-                    block[:, 3] = np.repeat(heads, n_s)  # the (heading, speed) grid, heading-major
-                    block[:, 4] = np.tile(speeds, n_h)
-                    block[:, 5] = -logp[m]
-                    rows.append(block)
+                if cfg.lane_aligned_goals else np.zeros((all_durs.shape[0], 0))
+            v_ref = (ctx.path.speed_at(float(nodes["s"][pi]) + v * all_durs) - v)[q]  # (P,)
+            n_pairs = pair_t.shape[0]
+            # (np.minimum(np.maximum(...)) is np.clip without its per-call overhead, which showed in the profile)
+            base_h = self._head_table[pair_m] if root else np.zeros((n_pairs, 0))
+            heads = np.minimum(np.maximum(np.concatenate([base_h, targets[q]], axis=1),
+                                          self._hmin[pair_m, None]), self._hmax[pair_m, None])
+            base_s = (self._speed_table if root else self._speed_table_deep)[pair_m]
+            speeds = np.maximum(np.concatenate([base_s, v_ref[:, None]], axis=1), -v)
+            if cfg.cap_speed_goals:  # no grid goal above the reference speed (lane limit)
+                speeds = np.minimum(speeds, np.maximum(v_ref, 0.0)[:, None])
+            speeds = np.minimum(np.maximum(speeds, self._slo[pair_m, None]), self._shi[pair_m, None])
+            n_h, n_s = heads.shape[1], speeds.shape[1]
+            block = np.empty((n_pairs, n_h, n_s, 6))  # the (heading, speed) grid of each pair, heading-major
+            block[..., 0] = pi
+            block[..., 1] = pair_m[:, None, None]
+            block[..., 2] = pair_t[:, None, None]
+            block[..., 3] = heads[:, :, None]
+            block[..., 4] = speeds[:, None, :]
+            block[..., 5] = -logp[pair_m][:, None, None]
+            rows.append(block.reshape(-1, 6))
         table = np.concatenate(rows)
         key = np.round(table[:, :5] * np.array([1, 1, 100, 1e3, 1e2])).astype(np.int64)
         key -= key.min(axis=0)

@@ -131,6 +131,99 @@ def test_reference_path_does_not_jump_to_a_route_road_beside_the_lane():
     env.close()
 
 
+class _GenericStraightLane(StraightLane):
+    """A StraightLane the compiled fast paths do not recognise (``type(lane) is not StraightLane``), so that the
+    planner takes its general per-lane array functions: the reference of the bit-identity tests below."""
+
+
+def _generic_copy(lane):
+    if type(lane) is not StraightLane:
+        return lane
+    return _GenericStraightLane(lane.start, lane.end, lane.width, lane.line_types, lane.forbidden,
+                                lane.speed_limit, lane.priority)
+
+
+def _project_reference(path, xy):
+    """mplib 0.6's array form of ReferencePath.project, the oracle of the compiled one."""
+    pts = path.points
+    n_seg = pts.shape[0] - 1
+    k = np.argmin((xy[:, 0:1] - pts[None, :, 0]) ** 2 + (xy[:, 1:2] - pts[None, :, 1]) ** 2, axis=1)
+    best_s, best_lat, best_d = np.zeros(len(xy)), np.zeros(len(xy)), np.full(len(xy), np.inf)
+    for cand in (np.minimum(np.maximum(k - 1, 0), n_seg - 1), np.minimum(k, n_seg - 1)):
+        a = pts[cand]
+        seg = pts[cand + 1] - a
+        d = xy - a
+        u = np.minimum(np.maximum((d[:, 0] * seg[:, 0] + d[:, 1] * seg[:, 1])
+                                  / np.maximum(np.sum(seg**2, axis=1), 1e-12), 0.0), 1.0)
+        dist = np.hypot(*(xy - (a + u[:, None] * seg)).T)
+        cross = seg[:, 0] * d[:, 1] - seg[:, 1] * d[:, 0]
+        better = dist < best_d
+        best_d = np.where(better, dist, best_d)
+        best_s = np.where(better, path.s[cand] + u * (path.s[cand + 1] - path.s[cand]), best_s)
+        best_lat = np.where(better, np.where(cross >= 0, 1.0, -1.0) * dist, best_lat)
+    return best_s, best_lat
+
+
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "roundabout-v0", "intersection-v0"])
+def test_compiled_lane_queries_match_the_array_forms_bit_for_bit(env_id, library):
+    """The planner's nearest-lane query and path projection are numba kernels on roads of straight and circular
+    lanes; on random points around the ego they give the same bits as the array forms they replace."""
+    from planner._search import build_context
+
+    env = _env(env_id, seed=1)
+    driver_state = WorldState.from_env(env)
+    cfg = PlannerConfig.for_env(env_id)
+    planner = PrimitivePlanner(library, cfg)
+    ctx = build_context(driver_state, cfg, 8.0)
+    assert ctx.lane_geometry is not None
+    rng = np.random.default_rng(3)
+    xy = driver_state.ego[:2] + rng.normal(0.0, 12.0, (4000, 2))
+    theta = rng.uniform(-4.0, 4.0, 4000)
+    planner._ctx = ctx
+    fast = planner._nearest_lane(xy, theta)
+    ctx.lane_geometry = None
+    slow = planner._nearest_lane(xy, theta)
+    assert 0.1 < np.mean(fast[3]) < 0.9 and np.mean(fast[0] >= 0) > 0.3  # on and off the road, some lane found
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(a, b)
+    s_fast, lat_fast = ctx.path.project(xy)
+    s_ref, lat_ref = _project_reference(ctx.path, xy)
+    np.testing.assert_array_equal(s_fast, s_ref)
+    np.testing.assert_array_equal(lat_fast, lat_ref)
+    env.close()
+
+
+def test_straight_lane_prediction_fast_path_matches_the_general_one_bit_for_bit():
+    """predict_vehicle's shortcut for a road user that stays on one straight lane gives the same bits as its general
+    lane-by-lane loop (forced here by a lane class the shortcut does not recognise)."""
+    from highway_env.road.road import RoadNetwork
+
+    env = _env("highway-fast-v0")
+    net = env.unwrapped.road.network
+    generic = RoadNetwork()
+    for a, tos in net.graph.items():
+        for b, lanes in tos.items():
+            for lane in lanes:
+                generic.add_lane(a, b, _generic_copy(lane))
+    rng = np.random.default_rng(5)
+    times = np.arange(0.0, 8.01, 0.1)
+    checked = 0
+    for _ in range(50):
+        lane_id = int(rng.integers(0, len(net.graph["0"]["1"])))
+        x, r, v = rng.uniform(0.0, 5000.0), rng.normal(0.0, 1.0), rng.uniform(0.5, 35.0)
+        other = OtherVehicle(state=np.array([x, 4.0 * lane_id + r, rng.normal(0.0, 0.05), v]), length=5.0,
+                             width=2.0, lane_index=("0", "1", lane_id), target_lane_index=("0", "1", lane_id),
+                             route=None)
+        dist = v * times * rng.uniform(0.5, 1.0)
+        fast = predict_vehicle(net, other, times, dist=dist)
+        slow = predict_vehicle(generic, other, times, dist=dist)
+        np.testing.assert_array_equal(fast[0], slow[0])
+        np.testing.assert_array_equal(fast[1], slow[1])
+        checked += x + dist[-1] <= net.get_lane(("0", "1", lane_id)).length
+    assert checked > 10  # most stay on the lane: the shortcut was taken
+    env.close()
+
+
 # --- collision -----------------------------------------------------------------------------------
 def test_boxes_overlap_axis_aligned_analytic():
     half = np.array([2.5, 1.0])

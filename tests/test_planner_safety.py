@@ -90,8 +90,10 @@ def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
     cv = predict_constant_speed(state, times)
     gap = idm.xy[1, :, 0] - idm.xy[0, :, 0] - 5.0
     assert np.all(gap > 0.0), "IDM prediction runs into the stopped car"
-    assert idm.speed_t[0, -1] < 3.0 and np.all(np.diff(idm.speed_t[0]) <= 1e-9)
-    assert np.all(idm.speed_t[0] >= 0.0) and np.all(np.abs(np.diff(idm.speed_t[0])) <= 6.0 * 0.1 + 1e-9)
+    speed = idm.speed_t[0]
+    stop = int(np.argmax(speed <= 0.0))  # it brakes to a stop, then backs up a little towards IDM's standstill gap
+    assert stop > 0 and np.all(np.diff(speed[:stop + 1]) <= 1e-9) and abs(speed[-1]) < 0.5
+    assert np.all(speed >= -1.0) and np.all(np.abs(np.diff(speed)) <= 6.0 * 0.1 + 1e-9)
     assert cv.xy[0, -1, 0] > idm.xy[1, -1, 0], "constant speed drives through it"
     # free road: the first step follows IDM's free-road term a (1 − (v / v0)^δ)
     free = _car(x0, 1, 20.0, target_speed=30.0)
@@ -111,16 +113,20 @@ def _integrate_idm_arrays(v0, v_ego, lead, has, off, params, tgt, sqrt_ab, is_id
     speed_g[:n, 0] = v0
     for q in range(1, n_q + 1):
         v = speed_g[:n, q - 1:q]
-        free = a_c * (1.0 - (v / tgt) ** delta)
+        free = a_c * (1.0 - (np.maximum(v, 0.0) / tgt) ** delta)
         gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
         gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
         d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
         inter = np.where(has, free - a_c * (d_star / gap) ** 2, np.inf)
-        acc = np.minimum(np.maximum(np.minimum(free, inter.min(axis=1, keepdims=True)), -acc_max), acc_max)
+        inter_min = inter.min(axis=1, keepdims=True)
+        acc = np.minimum(np.maximum(np.minimum(free, inter_min), -acc_max), acc_max)
         acc = np.where(crashed[:, None], -v, np.where(is_idm[:, None], acc, 0.0))
-        dist_g[:n, q:q + 1] = dist_g[:n, q - 1:q] + v * step + 0.5 * acc * step**2
-        speed_g[:n, q:q + 1] = np.maximum(v + acc * step, 0.0)
-        dist_g[:n, q:q + 1] = np.maximum(dist_g[:n, q:q + 1], dist_g[:n, q - 1:q])
+        d_new = dist_g[:n, q - 1:q] + v * step + 0.5 * acc * step**2
+        v_new = v + acc * step
+        # mplib 0.6.1: an IDM vehicle closer to its leader than its standstill gap backs up, as highway-env's do
+        back = (is_idm & ~crashed)[:, None] & ((v < 0.0) | ((v_new < 0.0) & (inter_min < free)))
+        speed_g[:n, q:q + 1] = np.where(back, np.maximum(v_new, -40.0), np.maximum(v_new, 0.0))
+        dist_g[:n, q:q + 1] = np.where(back, d_new, np.maximum(d_new, dist_g[:n, q - 1:q]))
     return dist_g, speed_g
 
 
@@ -145,7 +151,64 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     dist, speed = _integrate_idm(*args)
     ref_dist, ref_speed = _integrate_idm_arrays(*args)
     assert np.array_equal(dist, ref_dist) and np.array_equal(speed, ref_speed)
-    assert np.all(speed >= 0.0) and np.all(np.diff(dist, axis=1) >= 0.0)
+    # only a vehicle moving backwards (at the start or the end of a step) loses distance
+    back = (speed[:, :-1] < 0.0) | (speed[:, 1:] < 0.0)
+    assert np.all(speed >= -40.0) and np.all((np.diff(dist, axis=1) >= 0.0) | back)
+    assert np.all(speed[:-1][~(is_idm & ~crashed)] >= 0.0)
+
+
+def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does():
+    """highway-env's IDM vehicles do not stop at v = 0 (``Vehicle.MIN_SPEED`` = −40 m/s): one standing closer to its
+    leader than IDM's standstill gap (10 m, centre to centre) backs up. A car that had cut in at low speed backed into
+    the stopped ego at vehicles_density 2.5 (seed 141) and 3.0 (seed 317), found on seeds never used before; the
+    prediction held it at 0. Here a car stands 7 m behind a stopped one, and highway-env's own simulation (15 Hz)
+    is the reference."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make("highway-fast-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    ego = env.unwrapped.vehicle
+    ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
+    lane = road.network.get_lane(("0", "1", 1))
+    front = IDMVehicle(road, lane.position(300.0, 0.0), 0.0, 0.0, target_speed=0.0)
+    back = IDMVehicle(road, lane.position(293.0, 0.0), 0.0, 0.0, target_speed=20.0)
+    for v in (front, back):
+        v.enable_lane_change = False
+    road.vehicles = [ego, front, back]
+    state = WorldState.from_env(env)
+    times = np.arange(0.0, 4.01, 0.1)
+    pred = predict_idm(state, times)
+    i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - 293.0) < 1e-6)
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    xs = [float(back.position[0])]
+    for _ in range(4 * freq):
+        for v in (front, back):
+            v.act()
+        for v in (front, back):
+            v.step(1.0 / freq)
+        xs.append(float(back.position[0]))
+    at = np.array([1.0, 2.0, 3.0, 4.0])
+    sim_x = np.interp(at, np.arange(len(xs)) / freq, xs)
+    pred_x = np.interp(at, times, pred.xy[i, :, 0])
+    assert 293.0 - sim_x[-1] > 3.0  # highway-env's car backs up 3.6 m, to about its standstill gap
+    np.testing.assert_allclose(pred_x, sim_x, atol=0.6)
+    assert float(np.min(pred.speed_t[i])) < -1.0
+    env.close()
+
+
+@pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317)])
+def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
+    """The two closed-loop collisions of dense traffic on unseen seeds (see the test above): the ego stopped in
+    the queue and a car ahead of it, squeezed in, backed into it. With the reversal predicted the ego stops farther
+    back."""
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), max_episode_s=14.0,
+                           env_config={"vehicles_density": density})
+    result = runner.run(seed)
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]
 
 
 @pytest.mark.parametrize("seed", range(12))
