@@ -66,6 +66,15 @@ def integral(values: FloatArray, valid: BoolArray, dt: float) -> FloatArray:
     return np.asarray(np.sum(np.where(valid, values, 0.0), axis=1) * dt)
 
 
+def _gradient(f: FloatArray, dt: float) -> FloatArray:
+    """``np.gradient(f, dt, axis=1)`` (central differences, one-sided at the ends) without its per-call overhead."""
+    out = np.empty_like(f)
+    out[:, 1:-1] = (f[:, 2:] - f[:, :-2]) / (2.0 * dt)
+    out[:, 0] = (f[:, 1] - f[:, 0]) / dt
+    out[:, -1] = (f[:, -1] - f[:, -2]) / dt
+    return out
+
+
 def kinematic_terms(traj: FloatArray, yd: FloatArray, valid: BoolArray, dt: float, *, max_lat_acc: float,
                     max_curvature: float, max_accel: float = np.inf, max_brake: float = np.inf
                     ) -> tuple[BoolArray, FloatArray, FloatArray, FloatArray]:
@@ -113,8 +122,8 @@ def kinematic_terms(traj: FloatArray, yd: FloatArray, valid: BoolArray, dt: floa
         tol = 1e-6  # [m/s^2] rounding
         feasible &= ~np.any(pair & ((dv > max_accel + tol) | (dv < -max_brake - tol)), axis=1)
     # acceleration of the speed actually driven (v is clipped at 0 by to_kinematic)
-    acc = np.gradient(v, dt, axis=1) if v.shape[1] > 1 else np.zeros_like(v)
-    jerk = np.gradient(acc, dt, axis=1) if v.shape[1] > 2 else np.zeros_like(v)
+    acc = _gradient(v, dt) if v.shape[1] > 1 else np.zeros_like(v)
+    jerk = _gradient(acc, dt) if v.shape[1] > 2 else np.zeros_like(v)
     return feasible, integral(jerk**2, valid, dt), integral(lat_acc**2, valid, dt), lat_acc
 
 
@@ -197,25 +206,22 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     if pred_xy.shape[0] > 0:
         # coarse pre-filter: road users that come near any edge at a few common samples
         probe = _probe_columns(n)
-        e_xy = traj[:, probe, 1:3]  # (B, p, 2)
-        o_xy0 = pred_xy[:, k_index[:, probe]]  # (N, B, p, 2)
-        g_xy = o_xy0 - e_xy[None]
-        gap = np.sqrt(g_xy[..., 0] ** 2 + g_xy[..., 1] ** 2)
+        c = np.ascontiguousarray
+        # per road user: the smallest distance to any edge at the probes, and the largest closing speed along
+        # the ego's heading (the TTC term needs gap < ttc_margin * closing speed, the headway term
+        # gap < headway * follower speed)
+        closing, gap_min = _prefilter_kernel(c(traj), c(k_index), probe, c(pred_xy), c(pred_heading),
+                                             c(pred_speed, dtype=np.float64))
         step = (np.max(np.diff(probe)) if probe.shape[0] > 1 else 1) * dt
         v_ego = float(np.max(traj[..., 4]))
         v_max = v_ego + v_o_max
-        # per road user: the TTC term needs gap < ttc_margin * closing speed, the headway term
-        # gap < headway * follower speed; closing speed along the ego's heading is bounded per sample
-        o_h0 = pred_heading[:, k_index[:, probe]]  # (N, B, p)
-        along = pred_speed[:, None, None] * np.cos(o_h0 - traj[None, :, probe, 3])
-        closing = np.max(np.abs(traj[None, :, probe, 4] - along), axis=(1, 2))  # (N,)
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
             + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
             + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
             + headway_s * max(v_ego, v_o_max)
         if rss is not None:  # every road user within an RSS distance of the scene must be seen
             slack = slack + _rss_reach(v_ego, a_up, v_o_max, rss)
-        near = np.any(gap <= slack[:, None, None], axis=(1, 2))
+        near = gap_min <= slack
         if not np.all(near):
             keep = np.flatnonzero(near)
             pred_xy, pred_heading = pred_xy[keep], pred_heading[keep]
@@ -301,6 +307,11 @@ def warm_up_kernels() -> None:
     if _WARM:
         return
     from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
+    from planner._road import _project, nearest_lane
+
+    table = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 100.0, 4.0, 0.0, 0.0, 0.0]])
+    nearest_lane(np.zeros((1, 2)), np.zeros(1), table, np.array([[-10.0, -10.0, 110.0, 10.0]]), 0.0, 5.0)
+    _project(np.zeros((1, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([0.0, 1.0]))
 
     n = 1
     _integrate_idm(np.zeros(n), 1.0, np.full((n, 2), n, dtype=np.intp), np.zeros((n, 2), dtype=bool),
@@ -313,6 +324,35 @@ def warm_up_kernels() -> None:
                       np.zeros((1, 1, 3), dtype=bool), margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=0.1,
                       ttc_margin_s=2.0, headway_s=0.6, rss=rss)
     _WARM = True
+
+
+@numba.njit(cache=True)
+def _prefilter_kernel(traj: FloatArray, k_index: NDArray[np.intp], probe: NDArray[np.intp], pred_xy: FloatArray,
+                      pred_heading: FloatArray, pred_speed: FloatArray
+                      ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """Return each road user's largest closing speed and smallest distance to any edge at the ``probe`` samples.
+
+    The road-user pre-filter of :func:`interaction_terms`: closing is ``|v − v_o cos(θ_o − θ)|``, distance is
+    between centres.
+    """
+    n_o = pred_xy.shape[0]
+    closing = np.full(n_o, -np.inf)
+    gap_min = np.full(n_o, np.inf)
+    for o in range(n_o):
+        for e in range(traj.shape[0]):
+            for q in range(probe.shape[0]):
+                j = probe[q]
+                k = k_index[e, j]
+                gx = pred_xy[o, k, 0] - traj[e, j, 1]
+                gy = pred_xy[o, k, 1] - traj[e, j, 2]
+                gap = math.sqrt(gx * gx + gy * gy)
+                if gap < gap_min[o]:
+                    gap_min[o] = gap
+                along = pred_speed[o] * math.cos(pred_heading[o, k] - traj[e, j, 3])
+                rel = abs(traj[e, j, 4] - along)
+                if rel > closing[o]:
+                    closing[o] = rel
+    return closing, gap_min
 
 
 @numba.njit(cache=True)

@@ -157,7 +157,7 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     assert np.all(speed[:-1][~(is_idm & ~crashed)] >= 0.0)
 
 
-def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does():
+def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch):
     """highway-env's IDM vehicles do not stop at v = 0 (``Vehicle.MIN_SPEED`` = −40 m/s): one standing closer to its
     leader than IDM's standstill gap (10 m, centre to centre) backs up. A car that had cut in at low speed backed into
     the stopped ego at vehicles_density 2.5 (seed 141) and 3.0 (seed 317), found on seeds never used before; the
@@ -165,6 +165,12 @@ def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does():
     is the reference."""
     from highway_env.vehicle.behavior import IDMVehicle
 
+    from planner._prediction import IDM_DEFAULTS
+
+    # highway-env's own values (intersection-v0, built by other tests of this process, overwrites them on the class)
+    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
+                            "DELTA"), IDM_DEFAULTS, strict=True):
+        monkeypatch.setattr(IDMVehicle, name, value)
     env = gym.make("highway-fast-v0")
     env.reset(seed=0)
     road = env.unwrapped.road
