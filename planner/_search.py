@@ -869,6 +869,13 @@ class PrimitivePlanner:
         if ctx.route_path is not None and ctx.route_path is not ctx.path:
             lat_end = ctx.route_path.project(end_xy)[1]
         route_cost = cfg.w_route * lat_end**2 if ctx.state.route else np.zeros(b)
+        if ctx.gate is not None and ctx.state.route:
+            # at a regulated junction the route decides the branch: an edge that ends off the route's lane (straight
+            # on where the route turns) is rejected like a colliding one. When every turning edge collided, the
+            # search took the straight lane and left the route inside the junction (intersection-v0 seed 211 at
+            # spawn_probability 0.9, unseen: it then stopped in the crossing and a left-turner crept into it)
+            half = 0.5 * float(ctx.state.road.network.get_lane(ctx.path.lane_indices[0]).width_at(0.0))
+            keep &= np.abs(lat_end) <= half
         lane_change = (lane_end != np.array(nodes["lane"])[par]) & (lane_end >= 0)
         cost = (cfg.w_progress * progress_deficit + cfg.w_speed * speed_cost
                 + cfg.w_jerk * jerk2 * frac + cfg.w_lat_acc * lat2 * frac

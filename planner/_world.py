@@ -88,6 +88,35 @@ def _destination(env: Any) -> str | None:
     return None
 
 
+def _lane_along_route(road: Road, lane_index: LaneIndex, route: list[LaneIndex] | None, position: Any,
+                      heading: float) -> LaneIndex:
+    """Return the ego's lane, from its route where highway-env's closest lane is another branch of the same node.
+
+    Where lanes branch (a junction's entry: the straight lane and the turns start at the same point, with the same
+    heading), highway-env's ``get_closest_lane_index`` may name a branch that is not on the ego's route; a path
+    built from it led the ego straight through intersection-v0 instead of turning (seed 211 at
+    ``spawn_probability`` 0.9: it then braked inside the junction and a left-turner crept into it). The route's
+    lane from the same node is used instead when the ego is on it: within its extent and half width, heading within
+    45° of it.
+    """
+    if not route or any(r[0] == lane_index[0] and r[1] == lane_index[1] for r in route):
+        return lane_index
+    network = road.network
+    for a, b, k in route:
+        lanes = network.graph.get(a, {}).get(b) if a == lane_index[0] else None
+        if not lanes:
+            continue
+        for j in ([int(k)] if k is not None else range(len(lanes))):
+            if not 0 <= j < len(lanes):
+                continue
+            lane = lanes[j]
+            s, r = lane.local_coordinates(np.asarray(position, dtype=np.float64))
+            along = abs((float(lane.heading_at(s)) - heading + np.pi) % (2.0 * np.pi) - np.pi) < 0.25 * np.pi
+            if -1e-6 <= s <= lane.length and abs(r) <= 0.5 * lane.width_at(s) and along:
+                return (str(a), str(b), int(j))
+    return lane_index
+
+
 def _plan_route(road: Road, lane_index: LaneIndex, destination: str) -> list[LaneIndex]:
     """Route from a lane to a destination node, as ``ControlledVehicle.plan_route_to`` builds it."""
     try:
@@ -165,6 +194,7 @@ class WorldState:
         route = [tuple(r) for r in route] if route else None
         if route is None and destination is not None:
             route = _plan_route(road, lane_index, destination)
+        lane_index = _lane_along_route(road, lane_index, route, ego.position, float(ego.heading))
         others: list[OtherVehicle] = []
         for v in road.vehicles:
             if v is ego:

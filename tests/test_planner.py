@@ -166,8 +166,8 @@ def _project_reference(path, xy):
 
 @pytest.mark.parametrize("env_id", ["highway-fast-v0", "roundabout-v0", "intersection-v0"])
 def test_compiled_lane_queries_match_the_array_forms_bit_for_bit(env_id, library):
-    """The planner's nearest-lane query and path projection are numba kernels on roads of straight and circular
-    lanes; on random points around the ego they give the same bits as the array forms they replace."""
+    """The planner's nearest-lane query and path projection are numba kernels on roads of straight, sine and
+    circular lanes; on random points around the ego they give what the array forms they replace give."""
     from planner._search import build_context
 
     env = _env(env_id, seed=1)
@@ -184,12 +184,16 @@ def test_compiled_lane_queries_match_the_array_forms_bit_for_bit(env_id, library
     ctx.lane_geometry = None
     slow = planner._nearest_lane(xy, theta)
     assert 0.1 < np.mean(fast[3]) < 0.9 and np.mean(fast[0] >= 0) > 0.3  # on and off the road, some lane found
-    for a, b in zip(fast, slow, strict=True):
-        np.testing.assert_array_equal(a, b)
+    # bit for bit where numpy's trigonometry is libm's (this project's box); numpy's SIMD versions on other CPUs
+    # may differ in the last bit, hence the 1e-12 on the floats
+    np.testing.assert_array_equal(fast[0], slow[0])
+    np.testing.assert_array_equal(fast[3], slow[3])
+    np.testing.assert_allclose(fast[1], slow[1], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(fast[2], slow[2], rtol=0.0, atol=1e-12)
     s_fast, lat_fast = ctx.path.project(xy)
     s_ref, lat_ref = _project_reference(ctx.path, xy)
-    np.testing.assert_array_equal(s_fast, s_ref)
-    np.testing.assert_array_equal(lat_fast, lat_ref)
+    np.testing.assert_allclose(s_fast, s_ref, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(lat_fast, lat_ref, rtol=0.0, atol=1e-12)
     env.close()
 
 

@@ -225,3 +225,45 @@ def test_roundabout_entrant_merging_ahead_is_predicted_through_the_merge():
 
     result = EpisodeRunner("roundabout-v0", "primitives", bundled_library()).run(12)
     assert not result.metrics["crashed"], result.metrics
+
+
+def test_the_ego_lane_at_a_branch_is_taken_from_the_route():
+    """Where the junction's lanes branch (the straight lane and the turns start at the same point) highway-env's
+    closest lane may be a branch that is not on the ego's route; the snapshot then names the route's branch, as long
+    as the ego is on it."""
+    from planner._world import _lane_along_route
+
+    env = gym.make("intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    net = road.network
+    route = [("o0", "ir0", 0), ("ir0", "il1", None), ("il1", "o1", None)]  # a left turn
+    straight, left = net.get_lane(("ir0", "il2", 0)), net.get_lane(("ir0", "il1", 0))
+    start = straight.position(0.5, 0.0)
+    assert np.hypot(*(left.position(0.5, 0.0) - start)) < 0.05  # both start here
+    heading = float(straight.heading_at(0.5))
+    assert _lane_along_route(road, ("ir0", "il2", 0), route, start, heading) == ("ir0", "il1", 0)
+    # well past the branch point, on the straight lane and off the turn: the straight lane it is
+    far = straight.position(12.0, 0.0)
+    assert _lane_along_route(road, ("ir0", "il2", 0), route, far, heading) == ("ir0", "il2", 0)
+    # on the route already, or without a route: unchanged
+    assert _lane_along_route(road, ("o0", "ir0", 0), route, start, heading) == ("o0", "ir0", 0)
+    assert _lane_along_route(road, ("ir0", "il2", 0), None, start, heading) == ("ir0", "il2", 0)
+    env.close()
+
+
+def test_the_ego_keeps_to_its_route_through_a_busy_junction():
+    """intersection-v0 seed 211 at spawn_probability 0.9 (unseen traffic): every left-turn edge collided with
+    crossing traffic, so the search took the straight lane, highway-env's closest lane at the branch point, and the
+    ego left its route inside the junction; it then stopped in the crossing and a yielding left-turner crept into
+    it. Edges that end off the route's lane at a junction are now rejected, and the ego's lane at a branch point
+    comes from its route."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library(), env_config={"spawn_probability": 0.9})
+    result = runner.run(211)
+    lane = runner.driver.unwrapped.vehicle.lane_index
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]
+    assert lane[:2] in (("ir0", "il1"), ("il1", "o1")), lane  # turned left, as the route says
