@@ -20,7 +20,7 @@ __version__ = "0.6.1"
 if TYPE_CHECKING:
     from mplib._changepoint import PELTSegmenter
     from mplib._config import SegmentationParams
-    from mplib._conventions import primitive_trajectory, to_kinematic, wrap_angle
+    from mplib._conventions import MAX_SPEED_MPS, primitive_trajectory, to_kinematic, wrap_angle
     from mplib._cuts import CutConfig, initial_cuts, segment_bounds, segment_coordinates, smooth_heading_rate
     from mplib._distributed import DaskMapper, file_partitions, learn_files
     from mplib._dmp import (
@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     from mplib._synth import planted_tracks
 
 _LAZY: dict[str, str] = {
-    **dict.fromkeys(("primitive_trajectory", "to_kinematic", "wrap_angle"), "mplib._conventions"),
+    **dict.fromkeys(("MAX_SPEED_MPS", "primitive_trajectory", "to_kinematic", "wrap_angle"), "mplib._conventions"),
     **dict.fromkeys(("CutConfig", "initial_cuts", "segment_bounds", "segment_coordinates",
                      "smooth_heading_rate"), "mplib._cuts"),
     **dict.fromkeys(("DMPBatch", "DMPConfig", "deviations", "dmp_caches", "dmp_fit", "dmp_integrate",
@@ -74,6 +74,7 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "MAX_SPEED_MPS",
     "CutConfig",
     "DEFAULT_LIBRARY_FILE",
     "DMPBatch",

@@ -308,6 +308,11 @@ def warm_up_kernels() -> None:
         return
     from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
     from planner._road import _project, nearest_lane
+    from planner._rollout import _superpose_kinematic
+
+    one = np.zeros((2, 1, 3, 2))
+    _superpose_kinematic(one, one, one, np.zeros(1, dtype=np.intp), np.zeros((1, 2)), np.ones((1, 2)), np.zeros((1, 2)),
+                         3, 0.1, np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1), 70.0)
 
     table = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 100.0, 4.0, 0.0, 0.0, 0.0]])
     nearest_lane(np.zeros((1, 2)), np.zeros(1), table, np.array([[-10.0, -10.0, 110.0, 10.0]]), 0.0, 5.0)

@@ -16,12 +16,14 @@ instead of the DMP's basis-function interpolation. It reproduces ``library.rollo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from mplib import MotionPrimitiveLibrary, forcing_scale
+from mplib import MAX_SPEED_MPS, MotionPrimitiveLibrary, forcing_scale, to_kinematic
 
 __all__ = ["RolloutCache"]
 
@@ -105,3 +107,66 @@ class RolloutCache:
         out = (g * self._a[:, slots, :n_steps] + e * self._f[:, slots, :n_steps]
                + v * self._b[:, slots, :n_steps])
         return out[0], out[1]
+
+    def rollout_kinematic(self, index: NDArray[np.intp], goal: FloatArray, duration: FloatArray, yd0: FloatArray,
+                          n_steps: int, x0: FloatArray, y0: FloatArray, theta0: FloatArray, v0: FloatArray
+                          ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`rollout`, then :func:`mplib.to_kinematic` from each edge's start pose, in one compiled pass.
+
+        Returns
+        -------
+        traj : ndarray of shape (B, n_steps, 5)
+            ``to_kinematic(y, dt, x0, y0, theta0, v0)`` of the rollouts, the same bits.
+        yd : ndarray of shape (B, n_steps, 2)
+            The rollouts' rates, as :meth:`rollout` returns them.
+        """
+        k = np.round(np.asarray(duration) / self.dt).astype(np.intp)
+        slots = np.array([self._slot.get((int(m), int(q)), -1) for m, q in zip(index.tolist(), k.tolist(),
+                                                                                 strict=True)], dtype=np.intp)
+        if n_steps > self.n_steps or np.any(slots < 0):
+            yy, yd = self.rollout(index, goal, duration, yd0, n_steps)
+            return to_kinematic(yy, self.dt, x0, y0, theta0, v0), yd
+        eta = forcing_scale(goal, np.zeros_like(goal), self.library.config)  # (B, 2)
+        f = np.ascontiguousarray
+        return _superpose_kinematic(self._a, self._f, self._b, slots, f(goal, dtype=np.float64), eta,
+                                    f(yd0, dtype=np.float64), int(n_steps), self.dt, f(x0, dtype=np.float64),
+                                    f(y0, dtype=np.float64), f(theta0, dtype=np.float64), f(v0, dtype=np.float64),
+                                    float(MAX_SPEED_MPS))
+
+
+@numba.njit(cache=True)
+def _superpose_kinematic(a: FloatArray, f: FloatArray, b: FloatArray, slots: NDArray[np.intp], goal: FloatArray,
+                         eta: FloatArray, yd0: FloatArray, n_steps: int, dt: float, x0: FloatArray, y0: FloatArray,
+                         theta0: FloatArray, v0: FloatArray, v_max: float
+                         ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """Return :meth:`RolloutCache.rollout` and :func:`mplib.to_kinematic` of it, operation for operation."""
+    n_b = slots.shape[0]
+    traj = np.empty((n_b, n_steps, 5))
+    yd = np.empty((n_b, n_steps, 2))
+    half_dt = 0.5 * dt
+    for e in range(n_b):
+        sl = slots[e]
+        sx = 0.0
+        sy = 0.0
+        cx_prev = 0.0
+        cy_prev = 0.0
+        for j in range(n_steps):
+            for c in range(2):
+                yd[e, j, c] = goal[e, c] * a[1, sl, j, c] + eta[e, c] * f[1, sl, j, c] + yd0[e, c] * b[1, sl, j, c]
+            d_theta = goal[e, 0] * a[0, sl, j, 0] + eta[e, 0] * f[0, sl, j, 0] + yd0[e, 0] * b[0, sl, j, 0]
+            d_v = goal[e, 1] * a[0, sl, j, 1] + eta[e, 1] * f[0, sl, j, 1] + yd0[e, 1] * b[0, sl, j, 1]
+            theta = theta0[e] + d_theta
+            v = min(max(v0[e] + d_v, 0.0), v_max)
+            cx = v * math.cos(theta)
+            cy = v * math.sin(theta)
+            if j > 0:
+                sx += half_dt * (cx + cx_prev)
+                sy += half_dt * (cy + cy_prev)
+            traj[e, j, 0] = j * dt
+            traj[e, j, 1] = x0[e] + sx if j > 0 else x0[e]
+            traj[e, j, 2] = y0[e] + sy if j > 0 else y0[e]
+            traj[e, j, 3] = theta
+            traj[e, j, 4] = v
+            cx_prev = cx
+            cy_prev = cy
+    return traj, yd

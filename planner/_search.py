@@ -13,7 +13,7 @@ Search. A bounded beam search, not A*: with a branching factor of a few hundred 
 10 ms budget per decision, A* with an admissible heuristic (here the zero heuristic: every cost term
 is non-negative except a small progress surplus) would expand breadth-first-like and blow the budget
 on any scene where progress and safety conflict. The beam search expands, level by level, at most
-``beam_width`` nodes (all their edges in ONE batched DMP rollout and ONE batched ``to_kinematic``), keeps
+``beam_width`` nodes (all their edges in ONE batched DMP rollout and ``to_kinematic``, a compiled pass), keeps
 the cheapest children with lane/speed diversity, stops at ``max_depth`` levels, ``max_expansions``
 expansions or when every kept node reaches ``horizon_s``; it returns the cheapest leaf (costs beyond the
 horizon are not counted; a leaf short of the horizon is charged its cost rate up to the horizon). It is
@@ -48,7 +48,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane, StraightLane
 from numpy.typing import NDArray
 
-from mplib import MotionPrimitiveLibrary, to_kinematic, wrap_angle
+from mplib import MotionPrimitiveLibrary, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
 from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
@@ -323,6 +323,15 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
+
+
+def _wrap_one(a: float) -> float:
+    """Return :func:`mplib.wrap_angle` of one angle (the same operations, without the array round trip)."""
+    if a < -math.pi or a >= math.pi:
+        a = (a + math.pi) % (2.0 * math.pi) - math.pi
+        if a >= math.pi:
+            a = -math.pi
+    return a
 
 
 @functools.lru_cache(maxsize=64)
@@ -802,8 +811,7 @@ class PrimitivePlanner:
         pyd = np.column_stack([np.array(nodes["w"])[par], np.array(nodes["a"])[par]])
         pk = np.array(nodes["k"])[par]
         n_steps = int(round(float(dur.max()) / dt)) + 1
-        yy, yd = self._rollouts.rollout(index, goal, dur, pyd, n_steps)
-        traj = to_kinematic(yy, dt, px, py, pth, pv)
+        traj, yd = self._rollouts.rollout_kinematic(index, goal, dur, pyd, n_steps, px, py, pth, pv)
         n_valid = np.round(dur / dt).astype(np.intp) + 1
         j = np.arange(n_steps)
         valid = j[None, :] < n_valid[:, None]
@@ -934,7 +942,7 @@ class PrimitivePlanner:
                 lane = ctx.state.road.network.get_lane(li)
                 if type(lane) is StraightLane:  # lane_local / lane_heading / lane_position, inlined
                     s_q = float((xy - lane.start) @ lane.direction) + v * durs
-                    h_l = np.full(durs.shape[0], float(wrap_angle(float(lane.heading) - th)))
+                    h_l = np.full(durs.shape[0], _wrap_one(float(lane.heading) - th))
                     centre = lane.start + s_q[:, None] * lane.direction
                 else:
                     s_q = float(lane_local(lane, xy)[0]) + v * durs

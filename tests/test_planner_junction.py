@@ -46,6 +46,33 @@ def test_rollout_cache_reproduces_library_rollout(toy):
     np.testing.assert_allclose(y, y_ref, atol=1e-12)
 
 
+def test_compiled_rollout_to_kinematic_matches_rollout_then_to_kinematic(toy):
+    """The planner's one-pass rollout + to_kinematic kernel gives what the two array steps give (bit for bit where
+    numpy's sin / cos are libm's; 1e-12 allows for SIMD trigonometry elsewhere), also on the off-grid fallback and
+    where speeds clip at 0."""
+    from mplib import to_kinematic
+
+    rng = np.random.default_rng(4)
+    grids = [np.array([1.0, 1.7, 3.0])] * len(toy)
+    cache = RolloutCache(toy, grids, 0.1, 31)
+    b = 64
+    idx = rng.integers(0, len(toy), b)
+    goal = rng.normal(size=(b, 2)) * [0.3, 3.0]
+    yd0 = rng.normal(size=(b, 2))
+    x0, y0, th0 = rng.normal(0, 50, b), rng.normal(0, 5, b), rng.uniform(-np.pi, np.pi, b)
+    v0 = rng.uniform(0.0, 30.0, b)
+    v0[:8] = 0.2  # with goal speeds below -0.2: clipped at 0
+    goal[:8, 1] = -3.0
+    for dur in (rng.choice([1.0, 1.7, 3.0], b), np.full(b, 1.3)):  # on the grid, then the fallback
+        for n in (31, 18):
+            traj, yd = cache.rollout_kinematic(idx, goal, dur, yd0, n, x0, y0, th0, v0)
+            y_ref, yd_ref = cache.rollout(idx, goal, dur, yd0, n)
+            ref = to_kinematic(y_ref, 0.1, x0, y0, th0, v0)
+            np.testing.assert_array_equal(yd, yd_ref)
+            np.testing.assert_allclose(traj, ref, rtol=0.0, atol=1e-12)
+            assert np.any(traj[:8, :, 4] == 0.0)
+
+
 def test_planner_log_prior_matches_library(toy):
     planner = PrimitivePlanner(toy)
     for v in (0.0, 4.5, 13.0, 31.0):
