@@ -136,6 +136,13 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         dist = v * times
     if other.static or index is None or float(np.max(np.abs(dist))) <= 1e-6:
         return np.tile([x, y], (k, 1)), np.full(k, theta)
+    if other.crashed and body:
+        # highway-env's crashed vehicles steer 0 (clip_actions): they slide straight on along their heading, not
+        # along their lane. Two cars that crashed into each other inside intersection-v0 slid into the ego waiting
+        # at its entry, while their lane-following prediction turned them into the exit lane beside it (seed 192)
+        return (np.array([x, y]) + np.asarray(dist, dtype=np.float64)[:, None] * np.array([math.cos(theta),
+                                                                                        math.sin(theta)]),
+                np.full(k, theta))
     index = (index[0], index[1], int(index[2]))
     lane = network.get_lane(index)
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))

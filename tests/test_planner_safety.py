@@ -203,6 +203,39 @@ def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch)
     env.close()
 
 
+def test_a_crashed_car_is_predicted_to_slide_straight_on_as_highway_env_moves_it():
+    """highway-env steers a crashed vehicle at 0 and brakes it with a = −v: it slides straight on along its heading.
+    Two cars that crashed inside intersection-v0 slid towards the ego waiting at its entry (seed 192, seeds
+    160-199), while the prediction turned them along their lane into the exit lane beside it."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make("intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    lane = road.network.get_lane(("ir1", "il0", 0))  # a turn: the lane curves away from the straight line
+    car = IDMVehicle(road, lane.position(3.0, 0.0), float(lane.heading_at(3.0)), 6.0)
+    car.crashed = True
+    ego = env.unwrapped.vehicle
+    ego.position = np.array([2.0, 60.0])
+    road.vehicles = [ego, car]
+    state = WorldState.from_env(env)
+    i = next(k for k, o in enumerate(state.others) if o.crashed)
+    times = np.arange(0.0, 2.01, 0.1)
+    pred = predict_idm(state, times)
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    start = car.position.copy()
+    for _ in range(2 * freq):
+        car.act()
+        car.step(1.0 / freq)
+    direction = np.array([np.cos(state.others[i].state[2]), np.sin(state.others[i].state[2])])
+    moved = car.position - start
+    assert np.hypot(*moved) > 4.0 and abs(moved @ np.array([-direction[1], direction[0]])) < 1e-6  # straight on
+    np.testing.assert_allclose(pred.xy[i, -1], car.position, atol=0.5)
+    lat = (pred.xy[i] - start) @ np.array([-direction[1], direction[0]])
+    np.testing.assert_allclose(lat, 0.0, atol=1e-9)
+    env.close()
+
+
 @pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317)])
 def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
     """The two closed-loop collisions of dense traffic on unseen seeds (see the test above): the ego stopped in
