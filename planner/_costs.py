@@ -192,6 +192,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         Smallest time-to-collision [s] (inf when nobody is closing in).
     """
     b, n = valid.shape
+    c = np.ascontiguousarray  # the kernels' arguments in one memory layout, so one compiled specialisation each
     # the ego's acceleration at each sample (forward difference of the plan's speed)
     v_all = traj[..., 4]
     acc_all = np.zeros_like(v_all)
@@ -206,7 +207,6 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     if pred_xy.shape[0] > 0:
         # coarse pre-filter: road users that come near any edge at a few common samples
         probe = _probe_columns(n)
-        c = np.ascontiguousarray
         # per road user: the smallest distance to any edge at the probes, and the largest closing speed along
         # the ego's heading (the TTC term needs gap < ttc_margin * closing speed, the headway term
         # gap < headway * follower speed)
@@ -262,7 +262,6 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     speed_t = pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1)
     crashed = pred_crashed if pred_crashed is not None else np.zeros(n_other, dtype=bool)
     allow = rss_allow if rss_allow is not None else np.zeros(n_other)
-    c = np.ascontiguousarray  # one memory layout, so one compiled specialisation
     return _interaction_kernel(
         c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(speed_t), c(crashed), c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,

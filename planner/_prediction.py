@@ -150,9 +150,9 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     s = s0 + dist
     if type(lane) is StraightLane and bool(np.all(s <= lane.length)):
         # the common case, one straight lane over the whole horizon: the loop below, without its masks
-        dec = np.exp(-(times - 0.0) / tau_lateral)
-        r_line = 0.0 + (r0 - 0.0) * dec
-        slope = -(r0 - 0.0) * dec / (tau_lateral * max(v, 1e-3))
+        dec = np.exp(-times / tau_lateral)
+        r_line = r0 * dec
+        slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
         xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
         head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
         return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line

@@ -174,7 +174,7 @@ def lane_table(lanes: Sequence[AbstractLane]) -> FloatArray | None:
 
 @numba.njit(cache=True)
 def _wrap(a: float) -> float:  # pragma: no cover - compiled
-    """``mplib.wrap_angle`` of one angle, the same operations."""
+    """Return ``mplib.wrap_angle`` of one angle, the same operations (compiled; also called from Python)."""
     if a < -_PI or a >= _PI:
         a = (a + _PI) % _TWO_PI - _PI
         if a >= _PI:

@@ -74,6 +74,12 @@ class RolloutCache:
         self._a = np.stack([y[c:2 * c] - eta_one * f_y, yd[c:2 * c] - eta_one * f_yd])
         self._b = np.stack([y[2 * c:] - eta_min * f_y, yd[2 * c:] - eta_min * f_yd])
 
+    def _slots(self, index: NDArray[np.intp], duration: FloatArray) -> NDArray[np.intp]:
+        """Return the cache slot of each (primitive, duration) pair, -1 where it is not tabulated."""
+        k = np.round(np.asarray(duration) / self.dt).astype(np.intp)
+        return np.array([self._slot.get((int(m), int(q)), -1) for m, q in zip(index.tolist(), k.tolist(),
+                                                                                strict=True)], dtype=np.intp)
+
     def rollout(self, index: NDArray[np.intp], goal: FloatArray, duration: FloatArray, yd0: FloatArray,
                 n_steps: int) -> tuple[FloatArray, FloatArray]:
         """Roll out a batch of retargeted primitives.
@@ -96,9 +102,7 @@ class RolloutCache:
         y, yd : ndarray of shape (B, n_steps, 2)
             Same as ``library.rollout(index, goal, duration, dt, yd0=yd0, n_steps=n_steps)[1:]``.
         """
-        k = np.round(np.asarray(duration) / self.dt).astype(np.intp)
-        slots = np.array([self._slot.get((int(m), int(q)), -1) for m, q in zip(index.tolist(), k.tolist(),
-                                                                                 strict=True)], dtype=np.intp)
+        slots = self._slots(index, duration)
         if n_steps > self.n_steps or np.any(slots < 0):
             _, y, yd = self.library.rollout(index, goal, duration, self.dt, yd0=yd0, n_steps=n_steps)
             return y, yd
@@ -120,9 +124,7 @@ class RolloutCache:
         yd : ndarray of shape (B, n_steps, 2)
             The rollouts' rates, as :meth:`rollout` returns them.
         """
-        k = np.round(np.asarray(duration) / self.dt).astype(np.intp)
-        slots = np.array([self._slot.get((int(m), int(q)), -1) for m, q in zip(index.tolist(), k.tolist(),
-                                                                                 strict=True)], dtype=np.intp)
+        slots = self._slots(index, duration)
         if n_steps > self.n_steps or np.any(slots < 0):
             yy, yd = self.rollout(index, goal, duration, yd0, n_steps)
             return to_kinematic(yy, self.dt, x0, y0, theta0, v0), yd

@@ -55,6 +55,7 @@ from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
 from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._road import (
     ReferencePath,
+    _wrap,
     lane_heading,
     lane_local,
     lane_position,
@@ -323,15 +324,6 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
-
-
-def _wrap_one(a: float) -> float:
-    """Return :func:`mplib.wrap_angle` of one angle (the same operations, without the array round trip)."""
-    if a < -math.pi or a >= math.pi:
-        a = (a + math.pi) % (2.0 * math.pi) - math.pi
-        if a >= math.pi:
-            a = -math.pi
-    return a
 
 
 @functools.lru_cache(maxsize=64)
@@ -942,7 +934,7 @@ class PrimitivePlanner:
                 lane = ctx.state.road.network.get_lane(li)
                 if type(lane) is StraightLane:  # lane_local / lane_heading / lane_position, inlined
                     s_q = float((xy - lane.start) @ lane.direction) + v * durs
-                    h_l = np.full(durs.shape[0], _wrap_one(float(lane.heading) - th))
+                    h_l = np.full(durs.shape[0], _wrap(float(lane.heading) - th))
                     centre = lane.start + s_q[:, None] * lane.direction
                 else:
                     s_q = float(lane_local(lane, xy)[0]) + v * durs

@@ -25,6 +25,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 from numpy.typing import NDArray
 
+from mplib import wrap_angle
 from mplib.errors import ParameterError
 
 __all__ = ["WorldState", "OtherVehicle"]
@@ -111,7 +112,7 @@ def _lane_along_route(road: Road, lane_index: LaneIndex, route: list[LaneIndex] 
                 continue
             lane = lanes[j]
             s, r = lane.local_coordinates(np.asarray(position, dtype=np.float64))
-            along = abs((float(lane.heading_at(s)) - heading + np.pi) % (2.0 * np.pi) - np.pi) < 0.25 * np.pi
+            along = abs(float(wrap_angle(float(lane.heading_at(s)) - heading))) < 0.25 * np.pi
             if -1e-6 <= s <= lane.length and abs(r) <= 0.5 * lane.width_at(s) and along:
                 return (str(a), str(b), int(j))
     return lane_index

@@ -26,15 +26,19 @@ def toy():
     return toy_library()
 
 
-def test_rollout_cache_reproduces_library_rollout(toy):
-    rng = np.random.default_rng(3)
-    grids = [np.array([1.0, 1.7, 3.0])] * len(toy)
-    cache = RolloutCache(toy, grids, 0.1, 31)
-    b = 64
+def _cache_and_batch(toy, seed, b=64):
+    """A rollout cache on the durations 1.0, 1.7 and 3.0 s, and a random batch of b (primitive, goal, rate) rows."""
+    rng = np.random.default_rng(seed)
+    cache = RolloutCache(toy, [np.array([1.0, 1.7, 3.0])] * len(toy), 0.1, 31)
     idx = rng.integers(0, len(toy), b)
     goal = rng.normal(size=(b, 2)) * [0.3, 3.0]
-    dur = rng.choice([1.0, 1.7, 3.0], b)
     yd0 = rng.normal(size=(b, 2))
+    return rng, cache, idx, goal, yd0
+
+
+def test_rollout_cache_reproduces_library_rollout(toy):
+    rng, cache, idx, goal, yd0 = _cache_and_batch(toy, 3)
+    dur = rng.choice([1.0, 1.7, 3.0], idx.shape[0])
     for n in (31, 18):
         y, yd = cache.rollout(idx, goal, dur, yd0, n)
         _, y_ref, yd_ref = toy.rollout(idx, goal, dur, 0.1, yd0=yd0, n_steps=n)
@@ -52,13 +56,8 @@ def test_compiled_rollout_to_kinematic_matches_rollout_then_to_kinematic(toy):
     where speeds clip at 0."""
     from mplib import to_kinematic
 
-    rng = np.random.default_rng(4)
-    grids = [np.array([1.0, 1.7, 3.0])] * len(toy)
-    cache = RolloutCache(toy, grids, 0.1, 31)
-    b = 64
-    idx = rng.integers(0, len(toy), b)
-    goal = rng.normal(size=(b, 2)) * [0.3, 3.0]
-    yd0 = rng.normal(size=(b, 2))
+    rng, cache, idx, goal, yd0 = _cache_and_batch(toy, 4)
+    b = idx.shape[0]
     x0, y0, th0 = rng.normal(0, 50, b), rng.normal(0, 5, b), rng.uniform(-np.pi, np.pi, b)
     v0 = rng.uniform(0.0, 30.0, b)
     v0[:8] = 0.2  # with goal speeds below -0.2: clipped at 0
