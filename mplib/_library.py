@@ -369,10 +369,19 @@ class MotionPrimitiveLibrary:
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the library to a JSON file (atomically) and return its path."""
+        """Write the library to a JSON file (atomically) and return its path.
+
+        The text is checked by the loader's own rules first (:meth:`from_dict`), so a file that
+        :meth:`load` would refuse is never written: :class:`LibraryFileError` names the field instead.
+        """
         from mplib._cliutil import atomic_write  # unique temporary file, removed on every exit
 
-        return atomic_write(path, json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n")
+        text = json.dumps(self.to_dict(), indent=1, default=_json_default) + "\n"
+        try:
+            type(self).from_dict(json.loads(text), source=str(path))
+        except LibraryFileError as exc:
+            raise LibraryFileError(f"not written, the file would not load back: {exc}") from None
+        return atomic_write(path, text)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MotionPrimitiveLibrary:

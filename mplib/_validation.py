@@ -20,7 +20,7 @@ Rules
 4. **Per-field bounds** (:data:`FIELD_BOUNDS`, inclusive, per component ``[Δθ (rad), Δv (m/s)]`` where a field is
    a pair): ``dt`` in [0.01, 1] s; every duration in (0, :data:`MAX_DURATION_S`] s; goals within
    ±:data:`MAX_HEADING_CHANGE_RAD` and ±:data:`~mplib._conventions.MAX_SPEED_MPS`; initial speeds in
-   [0, MAX_SPEED_MPS]; weights and normalised initial velocities within ±:data:`MAX_WEIGHT_ABS`; ``prior`` and
+   [0, MAX_SPEED_MPS]; residual noise ``noise_std`` >= 0 (a model parameter, bounded by rule 2 only); weights and normalised initial velocities within ±:data:`MAX_WEIGHT_ABS`; ``prior`` and
    ``n_segments`` ``>= 0``; DMP gains ``alpha_y``, ``beta_y`` in (0, 1000], ``alpha_z`` in (0, 100]; at most
    :data:`MAX_PRIMITIVES` primitives.
 5. **Envelope** (:func:`check_library_envelope`, on the built library): each primitive rolled out at the corners
@@ -92,7 +92,9 @@ FIELD_BOUNDS: dict[str, tuple[Any, Any, bool]] = {
     "goal_max": ((-_PAIR[0], -_PAIR[1]), _PAIR, False),
     "goal_mean": ((-_PAIR[0], -_PAIR[1]), _PAIR, False),
     "goal_std": ((0.0, 0.0), _PAIR, False),
-    "noise_std": ((0.0, 0.0), _PAIR, False),
+    # the marginal std of a primitive's residual process, not a speed: under near-unit-root AR(2) noise
+    # (``--noise auto``) it can exceed the data's range (72 m/s on the bundled data), so only rule 2 bounds it
+    "noise_std": ((0.0, 0.0), (MAX_ABS_VALUE, MAX_ABS_VALUE), False),
     "v_init_mean": (0.0, MAX_SPEED_MPS, False),  # [m/s]
     "v_init_std": (0.0, MAX_SPEED_MPS, False),
     "weights": (-MAX_WEIGHT_ABS, MAX_WEIGHT_ABS, False),  # [-]

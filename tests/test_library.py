@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -66,6 +67,24 @@ def test_damaged_files_give_clear_errors(tmp_path, library, damage, message):
     with pytest.raises(LibraryFileError, match=message) as info:
         MotionPrimitiveLibrary.load(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_large_residual_noise_round_trips_and_an_unloadable_library_is_never_written(tmp_path, library):
+    """``--noise auto`` learned noise_std[1] = 74 on the bundled data (a near-unit-root AR(2)): it saves and loads.
+
+    A library the loader would refuse is not written at all, and the error names the field.
+    """
+    data = json.loads(library.save(tmp_path / "noisy.json").read_text())
+    data["primitives"][0]["noise_std"] = [0.5, 74.13]
+    lib = MotionPrimitiveLibrary.from_dict(data)
+    loaded = MotionPrimitiveLibrary.load(lib.save(tmp_path / "noisy.json"))
+    np.testing.assert_array_equal(loaded.primitives[0].noise_std, [0.5, 74.13])
+    prims = [dataclasses.replace(p, duration_max=1e6) if i == 1 else p for i, p in enumerate(lib.primitives)]
+    lib = MotionPrimitiveLibrary(lib.config, prims, lib.prior, lib.dt, lib.provenance, segmentation=lib.segmentation)
+    with pytest.raises(LibraryFileError, match=r"not written.*primitives\[1\]\.duration_max") as info:
+        lib.save(tmp_path / "bad.json")
+    assert "\n" not in str(info.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["noisy.json"]  # no file, no temporary left behind
 
 
 def test_missing_file(tmp_path):
