@@ -118,8 +118,9 @@ class PlannerConfig:
         ``highway-fast-v0`` and ``highway-v0``: no primitive prior cost, lighter jerk cost, shorter TTC
         margin (1.5 s) and headway (0.4 s), five primitives at the root, stronger progress / speed weights
         (3.0 / 0.6) and speed goals capped at the reference speed (the lane limit; the defaults offer speed
-        goals above it). Over seeds 0..99 (0 collisions) the mean ego speed on highway-fast-v0 rises from
-        27.74 to 28.19 m/s, and the ego spends less time above the 30 m/s limit.
+        goals above it). They were chosen before the RSS checks existed, when they raised the mean ego speed
+        on highway-fast-v0 over seeds 0..99 from 27.74 to 28.19 m/s; with the RSS checks of mplib 0.5 and
+        later the ego drives 22.8 m/s there (seeds 0-49, the README's closed-loop table).
 
         ``intersection-v0``: curve speeds from 4.0 m/s² of lateral acceleration (7.2 m/s on the 13 m left-turn
         arcs, against 5.7 m/s at the default 2.5; highway-env's own traffic takes them at its 10 m/s limit,

@@ -112,6 +112,8 @@ class SearchContext:
         RSS deficit each follower had at the decision (:func:`planner._costs.follower_deficits`).
     rss : RSSParams or None
         The RSS check of this decision (None: off); oncoming traffic is checked off junction roads.
+    keep_route : bool
+        At a regulated junction, reject edges that end off the route's lane (see ``PrimitivePlanner.plan``).
     """
 
     state: WorldState
@@ -127,6 +129,7 @@ class SearchContext:
     route_path: ReferencePath | None = None
     rss_allow: FloatArray | None = None
     rss: RSSParams | None = None
+    keep_route: bool = True
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -605,6 +608,13 @@ class PrimitivePlanner:
         if traj is None:  # no edge passes: the gentlest in-lane braking that passes the checks
             traj = self._braking_plan(ctx)
             info.braking = traj is not None
+        if traj is None and ctx.gate is not None and ctx.state.route:
+            # at a junction, neither an edge along the route nor braking in lane passes: any edge that does
+            # (off the route's lane) beats standing in the crossing (intersection-v0 seed 85, unseen: the ego
+            # stopped inside the junction, in the path of a straight-on follower whose lane had branched off)
+            info = PlanInfo()
+            traj = self._search(replace(ctx, keep_route=False), yd0, info)
+            self._ctx = ctx
         if traj is None:  # nothing passes the checks: emergency braking in lane
             info.emergency = True
             traj = emergency_plan(ctx, cfg)
@@ -869,7 +879,7 @@ class PrimitivePlanner:
         if ctx.route_path is not None and ctx.route_path is not ctx.path:
             lat_end = ctx.route_path.project(end_xy)[1]
         route_cost = cfg.w_route * lat_end**2 if ctx.state.route else np.zeros(b)
-        if ctx.gate is not None and ctx.state.route:
+        if ctx.gate is not None and ctx.state.route and ctx.keep_route:
             # at a regulated junction the route decides the branch: an edge that ends off the route's lane (straight
             # on where the route turns) is rejected like a colliding one. When every turning edge collided, the
             # search took the straight lane and left the route inside the junction (intersection-v0 seed 211 at

@@ -293,3 +293,19 @@ def test_the_ego_keeps_to_its_route_through_a_busy_junction():
     runner.close()
     assert not result.metrics["crashed"], result.metrics["crash"]
     assert lane[:2] in (("ir0", "il1"), ("il1", "o1")), lane  # turned left, as the route says
+
+
+def test_an_ego_stuck_inside_the_junction_leaves_it_rather_than_stand_in_it():
+    """intersection-v0 seed 85 (seeds 50-99, unseen since the route rule above): inside the junction, every edge
+    along the route and braking in lane collided with the predicted crossing traffic, so the ego stopped in the
+    crossing and a straight-on car from its own entry, whose lane had branched off the ego's, ran into it. When
+    neither passes at a junction, the search now runs again without the route rule before the emergency stop."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library())
+    result = runner.run(85)
+    lane = runner.driver.unwrapped.vehicle.lane_index
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]
+    assert result.metrics["arrived"] and lane[:2] == ("il1", "o1"), lane  # and still took its left turn
