@@ -17,12 +17,12 @@ Rules
    Provenance (run metadata, never read back as model state) only has to be finite.
 3. **Generic name rules**: a field whose name contains ``std`` is ``>= 0`` elementwise; a pair of sibling fields
    ``X_min`` / ``X_max`` has ``X_min <= X_max`` elementwise.
-4. **Per-field bounds** (:data:`FIELD_BOUNDS`, inclusive, per component ``[Δθ (rad), Δv (m/s)]`` where a field is
-   a pair): ``dt`` in [0.01, 1] s; every duration in (0, :data:`MAX_DURATION_S`] s; goals within
-   ±:data:`MAX_HEADING_CHANGE_RAD` and ±:data:`~mplib._conventions.MAX_SPEED_MPS`; initial speeds in
-   [0, MAX_SPEED_MPS]; residual noise ``noise_std`` >= 0 (a model parameter, bounded by rule 2 only); weights and normalised initial velocities within ±:data:`MAX_WEIGHT_ABS`; ``prior`` and
-   ``n_segments`` ``>= 0``; DMP gains ``alpha_y``, ``beta_y`` in (0, 1000], ``alpha_z`` in (0, 100]; at most
-   :data:`MAX_PRIMITIVES` primitives.
+4. **Per-field bounds** (:data:`FIELD_BOUNDS`, inclusive, per component ``[Δθ (rad), Δv (m/s)]`` where a field is a
+   pair): ``dt`` in [0.01, 1] s; every duration in (0, :data:`MAX_DURATION_S`] s; goals within
+   ±:data:`MAX_HEADING_CHANGE_RAD` and ±:data:`~mplib._conventions.MAX_SPEED_MPS`; initial speeds in [0,
+   MAX_SPEED_MPS]; residual noise ``noise_std`` >= 0 (a model parameter, bounded by rule 2 only); weights and
+   normalised initial velocities within ±:data:`MAX_WEIGHT_ABS`; ``prior`` and ``n_segments`` ``>= 0``; DMP gains
+   ``alpha_y``, ``beta_y`` in (0, 1000], ``alpha_z`` in (0, 100]; at most :data:`MAX_PRIMITIVES` primitives.
 5. **Envelope** (:func:`check_library_envelope`, on the built library): each primitive rolled out at the corners
    of its goal box and at its shortest and longest duration stays finite, changes speed by at most
    MAX_SPEED_MPS and heading by at most MAX_HEADING_CHANGE_RAD. Together with the speed clamp of

@@ -34,6 +34,7 @@ __all__ = [
     "ReferencePath",
     "reference_path",
     "nearby_lanes",
+    "lane_gaps",
     "route_lanes",
     "route_lane_chain",
     "lane_table",
@@ -274,6 +275,47 @@ def nearby_lanes(network: RoadNetwork, position: FloatArray, radius: float) -> l
         dist = abs(r_f) + max(s_f - lane.length, 0.0) + max(-s_f, 0.0)
         if dist <= radius:
             out.append((index, lane))
+    return out
+
+
+#: Facing lane edges farther apart than this leave road between two lanes of a segment [m].
+LANE_GAP_TOL_M = 0.01
+
+
+def lane_gaps(lanes: list[tuple[LaneIndex, AbstractLane]]) -> NDArray[np.bool_]:
+    """Which pairs of lanes of one road segment do not touch, so that moving between them leaves the road.
+
+    highway-env's on-road test asks whether the ego's centre lies within its closest lane. Where two lanes of a
+    segment leave a strip between their facing edges, a lane change across it is off the road for a frame or two.
+    The on-road check samples every 0.3 s and steps over such a strip, so the search rejects every edge whose path
+    crosses the strip's centre line (``planner._search._crosses_strips``). The one strip in highway-env's maps is
+    racetrack-v0's slant ``f -> g``: its lane centres lie 5.087 m apart at a width of 5 m, which left 8 of its 10
+    off-road episodes on seeds 500-539.
+
+    Parameters
+    ----------
+    lanes : list of (lane index, lane)
+        As :func:`nearby_lanes` returns them.
+
+    Returns
+    -------
+    ndarray of bool, shape (L, L)
+        ``[i, j]``: lanes i and j are neighbours on one road segment (same start and end nodes, lane numbers one
+        apart), and the median gap between their facing edges, over five points along lane i, exceeds
+        :data:`LANE_GAP_TOL_M`.
+    """
+    n = len(lanes)
+    out = np.zeros((n, n), dtype=bool)
+    for i, (li, lane_i) in enumerate(lanes):
+        for j, (lj, lane_j) in enumerate(lanes):
+            if li[:2] != lj[:2] or abs(li[2] - lj[2]) != 1:  # neighbours across one road segment only
+                continue
+            gaps = []
+            for s in np.linspace(0.1, 0.9, 5) * float(lane_i.length):
+                s_j, r_j = lane_local(lane_j, np.asarray(lane_i.position(float(s), 0.0), dtype=np.float64))
+                half = 0.5 * (float(lane_i.width_at(float(s))) + float(lane_j.width_at(float(s_j))))
+                gaps.append(abs(float(r_j)) - half)
+            out[i, j] = float(np.median(gaps)) > LANE_GAP_TOL_M
     return out
 
 

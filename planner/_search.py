@@ -56,6 +56,7 @@ from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._road import (
     ReferencePath,
     _wrap,
+    lane_gaps,
     lane_heading,
     lane_local,
     lane_position,
@@ -114,6 +115,9 @@ class SearchContext:
         The RSS check of this decision (None: off); oncoming traffic is checked off junction roads.
     keep_route : bool
         At a regulated junction, reject edges that end off the route's lane (see ``PrimitivePlanner.plan``).
+    lane_gap : ndarray of bool, shape (L, L)
+        Pairs of ``lanes`` with a strip of non-road between them (:func:`planner._road.lane_gaps`): no edge may
+        cross it.
     """
 
     state: WorldState
@@ -130,6 +134,32 @@ class SearchContext:
     rss_allow: FloatArray | None = None
     rss: RSSParams | None = None
     keep_route: bool = True
+    lane_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+
+
+def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_], end_xy: FloatArray
+                    ) -> NDArray[np.bool_]:
+    """Edges whose path crosses the centre line of a strip of non-road between two lanes (B,).
+
+    ``pts`` (B, C, 2) are the on-road check samples, ``valid`` (B, C) which of them lie within the edge; the end
+    point closes each edge. A crossing counts within a vehicle length of the strip's lane segment, where the
+    sampled on-road check (every 0.3 s) can step over a strip a few centimetres wide.
+    """
+    seq = np.concatenate([np.where(valid[..., None], pts, end_xy[:, None, :]), end_xy[:, None, :]], axis=1)
+    out = np.zeros(seq.shape[0], dtype=bool)
+    reach = float(AbstractLane.VEHICLE_LENGTH)
+    for i, j in zip(*np.nonzero(np.triu(ctx.lane_gap | ctx.lane_gap.T)), strict=True):
+        lane_i, lane_j = ctx.lanes[i][1], ctx.lanes[j][1]
+        s_mid = 0.5 * float(lane_i.length)
+        r_ij = float(lane_local(lane_i, np.asarray(lane_j.position(s_mid, 0.0), dtype=np.float64))[1])
+        # the strip runs from lane i's edge to lane j's; its centre line in lane i's frame
+        centre = math.copysign(0.5 * (0.5 * float(lane_i.width_at(s_mid)) + abs(r_ij)
+                                      - 0.5 * float(lane_j.width_at(s_mid))), r_ij)
+        s_i, r_i = lane_local(lane_i, seq)
+        side = r_i - centre
+        near = (s_i >= -reach) & (s_i <= float(lane_i.length) + reach)
+        out |= np.any((side[:, :-1] * side[:, 1:] <= 0.0) & (near[:, :-1] | near[:, 1:]), axis=1)
+    return out
 
 
 def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
@@ -206,7 +236,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
                         exempt_follower=exempt, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
-                        rss_allow=allow, rss=rss)
+                        rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes))
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
                                  accel=config.junction_accel)
@@ -478,12 +508,15 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
 
 
 def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
-    """In-lane braking when no plan passes the checks: ``emergency_decel``, or ``max_brake`` where only it helps.
+    """In-lane braking when no plan passes the checks: ``emergency_decel``, or ``max_brake`` where it may help.
 
-    ``max_brake`` (the vehicle's limit) is used only when braking at ``emergency_decel`` runs into a predicted
-    road user's box and braking at ``max_brake`` does not (the RSS distance is already lost, typically a spawn
-    behind a car that brakes at 6 m/s² itself). Otherwise harder braking helps nobody, and the followers
-    (highway-env's IDM brakes at most 6 m/s²) would be put at risk by it.
+    ``max_brake`` (the vehicle's limit) is used when braking at ``emergency_decel`` runs into a predicted road
+    user's box (the RSS distance is already lost, typically a spawn behind a car that brakes itself), whether or
+    not braking at ``max_brake`` is predicted to stay clear: the prediction brakes a leader as hard as IDM may, and
+    the harder the ego brakes the later and slower any contact. Otherwise harder braking helps nobody, and the
+    followers (highway-env's IDM brakes at most 6 m/s²) would be put at risk by it. Until mplib 0.6.2 the softer
+    plan was kept when both collided: highway-fast-v0 @2.5 seed 525 (unseen) spawned 3.3 m behind a car 4 m/s
+    slower that then braked at 3.8 m/s²; 6 m/s² hit it after 1.2 s, 9 m/s² does not.
     """
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
     if cfg.max_brake <= cfg.emergency_decel:
@@ -491,8 +524,7 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     boxes_only = replace(ctx, rss=None)
     if not _plan_collides(boxes_only, cfg, soft):
         return soft
-    hard = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
-    return hard if not _plan_collides(boxes_only, cfg, hard) else soft
+    return lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
 
 
 class PrimitivePlanner:
@@ -838,6 +870,8 @@ class PrimitivePlanner:
         end_th = traj[rows, last, 3]
         lane_end, r_end, h_end, end_on_road = self._nearest_lane(end_xy, end_th)
         keep &= end_on_road
+        if ctx.lane_gap.any():  # no crossing of a strip of non-road between two lanes (planner._road.lane_gaps)
+            keep &= ~_crosses_strips(ctx, traj[:, cols, 1:3], valid[:, cols], end_xy)
         # the interaction check (the costliest step) computes only the edges that passed the checks above; its
         # road-user pre-filter still sees them all, so the survivors get the results of a check of every edge
         live = np.flatnonzero(keep)

@@ -476,6 +476,39 @@ def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
     assert _plan_collides(ctx, soft, soft_plan), "the scene does not need the vehicle's braking limit"
 
 
+def test_when_every_braking_plan_hits_the_fallback_brakes_at_the_vehicle_limit(base_state, library):
+    """A car 6 m ahead, 10 m/s slower and braking at IDM's limit: braking at 6 m/s² and at 9 m/s² both reach its
+    predicted box, and the fallback takes the harder one, the later and slower contact (mplib 0.6.1 kept 6 m/s²)."""
+    x = float(base_state.ego[0])
+    front = _car(x + 6.0, 1, 15.0, target_speed=0.0)
+    side = [_car(x + 1.0, 0, 25.0), _car(x + 1.0, 2, 25.0)]
+    state = _scene(base_state, (x, 4.0, 0.0, 25.0), [front, *side])
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    assert planner.info.emergency
+    ctx = dataclasses.replace(build_context(state, cfg, cfg.horizon_s + cfg.dt), rss=None)
+    assert _plan_collides(ctx, cfg, plan), "the scene is meant to be unavoidable"
+    assert float(plan[0, 4] - plan[1, 4]) / cfg.dt == pytest.approx(cfg.max_brake)
+
+
+def test_a_spawn_that_only_the_vehicle_limit_avoids():
+    """highway-fast-v0 @2.5 seed 525 (seeds 500-539, unseen): the ego starts at 25 m/s 3.3 m (bumper to bumper)
+    behind a 21 m/s car, which then brakes at about 3.8 m/s². Both in-lane braking plans hit its prediction, and the
+    softer one was kept: contact after 1.2 s at 6 m/s². At the vehicle's 9 m/s² it stays clear."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), env_config={"vehicles_density": 2.5},
+                           max_episode_s=6.0)
+    try:
+        m = runner.run(525).metrics
+    finally:
+        runner.close()
+    assert not m["crashed"], m["crash"]
+    assert m["emergency_plans"] >= 1  # the fallback did the work
+
+
 def test_a_follower_on_the_previous_road_segment_is_a_follower(library):
     """exit-v0 seed 20: the lanes of consecutive road segments share their numbers, and a car behind the ego in its
     lane but still on the previous segment was not taken for a follower. Its prediction does not react to the ego,

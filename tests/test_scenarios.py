@@ -124,3 +124,32 @@ def test_traffic_defaults_survive_an_intersection_as_the_first_env_of_a_process(
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_lane_gaps_find_the_racetrack_strip_and_nothing_else():
+    """racetrack-v0's slant f -> g: lane centres 5.087 m apart at a width of 5 m leave 8.7 cm of non-road."""
+    import gymnasium as gym
+
+    from planner._road import lane_gaps
+
+    for env_id, expected in (("racetrack-v0", {(("f", "g", 0), ("f", "g", 1)), (("f", "g", 1), ("f", "g", 0))}),
+                             ("highway-v0", set()), ("roundabout-v0", set()), ("exit-v0", set())):
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        lanes = list(env.unwrapped.road.network.lanes_dict().items())
+        env.close()
+        gap = lane_gaps(lanes)
+        assert {(lanes[i][0], lanes[j][0]) for i, j in zip(*np.nonzero(gap), strict=True)} == expected, env_id
+
+
+def test_no_lane_change_across_the_racetrack_strip():
+    """racetrack-v0 seed 501 (seeds 500-539, unseen): a lane change on the slant crossed the strip between its
+    lanes, where highway-env finds the ego's centre in no lane. Edges may no longer move between such lanes."""
+    from mplib import bundled_library
+
+    runner = EpisodeRunner("racetrack-v0", "primitives", bundled_library(), env_config={"duration": 30})
+    try:
+        m = runner.run(501).metrics
+    finally:
+        runner.close()
+    assert not m["offroad"] and not m["crashed"] and m["duration_s"] == pytest.approx(30.0, abs=0.1)
