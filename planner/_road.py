@@ -15,6 +15,7 @@ planner slows down *before* a curve or the end of the road, not in it.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -308,15 +309,23 @@ def lane_gaps(lanes: list[tuple[LaneIndex, AbstractLane]]) -> NDArray[np.bool_]:
     out = np.zeros((n, n), dtype=bool)
     for i, (li, lane_i) in enumerate(lanes):
         for j, (lj, lane_j) in enumerate(lanes):
-            if li[:2] != lj[:2] or abs(li[2] - lj[2]) != 1:  # neighbours across one road segment only
-                continue
-            gaps = []
-            for s in np.linspace(0.1, 0.9, 5) * float(lane_i.length):
-                s_j, r_j = lane_local(lane_j, np.asarray(lane_i.position(float(s), 0.0), dtype=np.float64))
-                half = 0.5 * (float(lane_i.width_at(float(s))) + float(lane_j.width_at(float(s_j))))
-                gaps.append(abs(float(r_j)) - half)
-            out[i, j] = float(np.median(gaps)) > LANE_GAP_TOL_M
+            if li[:2] == lj[:2] and abs(li[2] - lj[2]) == 1:  # neighbours across one road segment only
+                out[i, j] = _apart(lane_i, lane_j)
     return out
+
+
+@functools.lru_cache(maxsize=4096)
+def _apart(lane_i: AbstractLane, lane_j: AbstractLane) -> bool:
+    """Whether the facing edges of two lanes lie more than :data:`LANE_GAP_TOL_M` apart.
+
+    Cached (lanes hash by identity), as every decision asks it again of the same lanes.
+    """
+    gaps = []
+    for s in np.linspace(0.1, 0.9, 5) * float(lane_i.length):
+        s_j, r_j = lane_local(lane_j, np.asarray(lane_i.position(float(s), 0.0), dtype=np.float64))
+        half = 0.5 * (float(lane_i.width_at(float(s))) + float(lane_j.width_at(float(s_j))))
+        gaps.append(abs(float(r_j)) - half)
+    return float(np.median(gaps)) > LANE_GAP_TOL_M
 
 
 @dataclass(frozen=True)
