@@ -153,3 +153,33 @@ def test_no_lane_change_across_the_racetrack_strip():
     finally:
         runner.close()
     assert not m["offroad"] and not m["crashed"] and m["duration_s"] == pytest.approx(30.0, abs=0.1)
+
+
+def test_a_path_across_the_strip_is_caught_between_samples():
+    """Two samples 0.3 s apart on either side of the racetrack strip (each inside a lane, so both on the road)
+    cross it; two samples inside lane 0 do not, nor does a crossing far beyond the slant's ends."""
+    from types import SimpleNamespace
+
+    import gymnasium as gym
+
+    from planner._road import lane_gaps
+    from planner._search import _crosses_strips
+
+    env = gym.make("racetrack-v0")
+    env.reset(seed=0)
+    net = env.unwrapped.road.network
+    env.close()
+    lanes = [(("f", "g", k), net.get_lane(("f", "g", k))) for k in (0, 1)]
+    ctx = SimpleNamespace(lanes=lanes, lane_gap=lane_gaps(lanes))
+    lane0 = lanes[0][1]
+    in0 = [lane0.position(10.0, 0.0), lane0.position(13.0, 1.0)]  # stays in lane 0
+    across = [lane0.position(10.0, 1.5), lane0.position(13.0, -1.5 - 5.087)]  # lane 0 to lane 1 (r < 0 side)
+    if abs(float(lanes[1][1].local_coordinates(across[1])[1])) > 2.5:  # lane 1 lies on the other side
+        across = [lane0.position(10.0, -1.5), lane0.position(13.0, 1.5 + 5.087)]
+    far = [lane0.position(-60.0, 1.5), lane0.position(-57.0, 6.0)]
+    pts = np.array([in0, across, far], dtype=float)
+    valid = np.ones(pts.shape[:2], dtype=bool)
+    got = _crosses_strips(ctx, pts[:, :1], valid[:, :1], pts[:, 1])
+    assert got.tolist() == [False, True, False]
+    for k in (0, 1):  # both ends of the crossing are on the road by the planner's own test
+        assert lanes[k][1].on_lane(across[k]) or lanes[1 - k][1].on_lane(across[k])
