@@ -456,20 +456,28 @@ def test_oncoming_traffic_in_the_overtaking_lane(library):
     env.close()
 
 
-def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
-    """highway-fast-v0 @2.5 seeds 15/16/30: the ego starts at 25 m/s 8.5 m behind a 22 m/s car that already brakes
-    at 6 m/s² (IDM's limit). No checked plan passes; braking at 6 m/s² still hits it, so the fallback brakes at
-    the vehicle's limit (max_brake) and stays clear of the predicted car."""
+def _boxed_in_behind(base_state, library, gap_m, front_speed):
+    """The ego at 25 m/s in the middle lane, ``gap_m`` (centre to centre) behind a car braking at IDM's limit
+    (target speed 0: clipped at -ACC_MAX = -6 m/s²), both neighbour lanes taken beside it; the highway-fast-v0
+    preset plans once. Returns the state, config, planner, plan and the context without RSS (boxes only)."""
     x = float(base_state.ego[0])
-    front = _car(x + 8.5, 1, 22.0, target_speed=0.0)  # IDM towards 0 m/s: clipped at -ACC_MAX = -6 m/s²
+    front = _car(x + gap_m, 1, front_speed, target_speed=0.0)
     side = [_car(x + 1.0, 0, 25.0), _car(x + 1.0, 2, 25.0)]
     state = _scene(base_state, (x, 4.0, 0.0, 25.0), [front, *side])
     cfg = PlannerConfig.for_env("highway-fast-v0")
     planner = PrimitivePlanner(library, cfg)
     plan = planner.plan(state)
+    ctx = dataclasses.replace(build_context(state, cfg, cfg.horizon_s + cfg.dt), rss=None)
+    return state, cfg, planner, plan, ctx
+
+
+def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
+    """highway-fast-v0 @2.5 seeds 15/16/30: the ego starts at 25 m/s 8.5 m behind a 22 m/s car that already brakes
+    at 6 m/s² (IDM's limit). No checked plan passes; braking at 6 m/s² still hits it, so the fallback brakes at
+    the vehicle's limit (max_brake) and stays clear of the predicted car."""
+    state, cfg, planner, plan, ctx = _boxed_in_behind(base_state, library, 8.5, 22.0)
     assert planner.info.emergency
     assert float(plan[0, 4] - plan[1, 4]) / cfg.dt == pytest.approx(cfg.max_brake)
-    ctx = dataclasses.replace(build_context(state, cfg, cfg.horizon_s + cfg.dt), rss=None)
     assert not _plan_collides(ctx, cfg, plan), "the hardest braking still hits the predicted leader"
     soft = cfg.with_overrides({"max_brake": cfg.emergency_decel})
     soft_plan = PrimitivePlanner(library, soft).plan(state)
@@ -479,15 +487,8 @@ def test_spawn_behind_a_car_braking_at_the_idm_limit(base_state, library):
 def test_when_every_braking_plan_hits_the_fallback_brakes_at_the_vehicle_limit(base_state, library):
     """A car 6 m ahead, 10 m/s slower and braking at IDM's limit: braking at 6 m/s² and at 9 m/s² both reach its
     predicted box, and the fallback takes the harder one, the later and slower contact (mplib 0.6.1 kept 6 m/s²)."""
-    x = float(base_state.ego[0])
-    front = _car(x + 6.0, 1, 15.0, target_speed=0.0)
-    side = [_car(x + 1.0, 0, 25.0), _car(x + 1.0, 2, 25.0)]
-    state = _scene(base_state, (x, 4.0, 0.0, 25.0), [front, *side])
-    cfg = PlannerConfig.for_env("highway-fast-v0")
-    planner = PrimitivePlanner(library, cfg)
-    plan = planner.plan(state)
+    _, cfg, planner, plan, ctx = _boxed_in_behind(base_state, library, 6.0, 15.0)
     assert planner.info.emergency
-    ctx = dataclasses.replace(build_context(state, cfg, cfg.horizon_s + cfg.dt), rss=None)
     assert _plan_collides(ctx, cfg, plan), "the scene is meant to be unavoidable"
     assert float(plan[0, 4] - plan[1, 4]) / cfg.dt == pytest.approx(cfg.max_brake)
 
