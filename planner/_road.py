@@ -36,6 +36,7 @@ __all__ = [
     "reference_path",
     "nearby_lanes",
     "lane_gaps",
+    "strip_centre",
     "route_lanes",
     "route_lane_chain",
     "lane_table",
@@ -326,6 +327,19 @@ def _apart(lane_i: AbstractLane, lane_j: AbstractLane) -> bool:
         half = 0.5 * (float(lane_i.width_at(float(s))) + float(lane_j.width_at(float(s_j))))
         gaps.append(abs(float(r_j)) - half)
     return float(np.median(gaps)) > LANE_GAP_TOL_M
+
+
+@functools.lru_cache(maxsize=4096)
+def strip_centre(lane_i: AbstractLane, lane_j: AbstractLane) -> float:
+    """Lateral offset, in lane i's frame, of the centre line of the strip between lanes i and j [m].
+
+    The strip runs from lane i's edge to lane j's, measured at lane i's middle (see :func:`lane_gaps`). Cached
+    like :func:`_apart`.
+    """
+    s_mid = 0.5 * float(lane_i.length)
+    r_ij = float(lane_local(lane_i, np.asarray(lane_j.position(s_mid, 0.0), dtype=np.float64))[1])
+    return math.copysign(0.5 * (0.5 * float(lane_i.width_at(s_mid)) + abs(r_ij)
+                                - 0.5 * float(lane_j.width_at(s_mid))), r_ij)
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,7 @@ from planner._road import (
     reference_path,
     route_lane_chain,
     route_lanes,
+    strip_centre,
 )
 from planner._rollout import RolloutCache
 from planner._safety import RSSParams
@@ -150,13 +151,8 @@ def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_
     reach = float(AbstractLane.VEHICLE_LENGTH)
     for i, j in zip(*np.nonzero(np.triu(ctx.lane_gap | ctx.lane_gap.T)), strict=True):
         lane_i, lane_j = ctx.lanes[i][1], ctx.lanes[j][1]
-        s_mid = 0.5 * float(lane_i.length)
-        r_ij = float(lane_local(lane_i, np.asarray(lane_j.position(s_mid, 0.0), dtype=np.float64))[1])
-        # the strip runs from lane i's edge to lane j's; its centre line in lane i's frame
-        centre = math.copysign(0.5 * (0.5 * float(lane_i.width_at(s_mid)) + abs(r_ij)
-                                      - 0.5 * float(lane_j.width_at(s_mid))), r_ij)
         s_i, r_i = lane_local(lane_i, seq)
-        side = r_i - centre
+        side = r_i - strip_centre(lane_i, lane_j)
         near = (s_i >= -reach) & (s_i <= float(lane_i.length) + reach)
         out |= np.any((side[:, :-1] * side[:, 1:] <= 0.0) & (near[:, :-1] | near[:, 1:]), axis=1)
     return out
