@@ -186,20 +186,57 @@ def _wrap(a: float) -> float:  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _lane_point(table: FloatArray, j: int, x: float, y: float
+                ) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Lane coordinates ``(s, r)`` of a point on lane row ``j`` of :func:`lane_table`, and two lane headings.
+
+    The heading at ``s`` clipped to the lane (as :func:`lane_heading`) and unclipped (as highway-env's
+    ``heading_at``).
+    """
+    length = table[j, 11]
+    d0 = x - table[j, 1]
+    d1 = y - table[j, 2]
+    if table[j, 0] == 0.0:
+        s = d0 * table[j, 3] + d1 * table[j, 4]
+        r = d0 * table[j, 5] + d1 * table[j, 6]
+        return s, r, table[j, 7], table[j, 7]
+    if table[j, 0] == 2.0:
+        amp = table[j, 13]
+        puls = table[j, 14]
+        s = d0 * table[j, 3] + d1 * table[j, 4]
+        r = d0 * table[j, 5] + d1 * table[j, 6] - amp * math.sin(puls * s + table[j, 15])
+        sc = min(max(s, 0.0), length)
+        return (s, r, table[j, 7] + math.atan(amp * puls * math.cos(puls * sc + table[j, 15])),
+                table[j, 7] + math.atan(amp * puls * math.cos(puls * s + table[j, 15])))
+    radius = table[j, 8]
+    phase = table[j, 9]
+    sign = table[j, 10]
+    phi = phase + _wrap(math.atan2(d1, d0) - phase)
+    s = sign * (phi - phase) * radius
+    r = sign * (radius - math.hypot(d0, d1))
+    sc = min(max(s, 0.0), length)
+    return s, r, sign * sc / radius + phase + _PI / 2 * sign, sign * s / radius + phase + _PI / 2 * sign
+
+
+@numba.njit(cache=True)
 def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: FloatArray, margin: float,
-                 vehicle_length: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray,
+                 vehicle_length: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.bool_],
                                                  NDArray[np.bool_]]:  # pragma: no cover - compiled
-    """Nearest lane of each point (by ``|r| + 5 |heading error|``), its offset and heading error, on-road flag.
+    """Nearest lane of each point (by ``|r| + 5 |heading error|``), its offset and heading error, on-road flags.
 
     The compiled form of ``PrimitivePlanner._nearest_lane`` for roads of straight, sine and circular lanes
     (:func:`lane_table`): the same formulas as :func:`lane_local` and :func:`lane_heading`, in the same
-    order, so that both give the same bits. ``boxes`` (L, 4) are the lanes' inflated bounding boxes
-    ``[xmin, ymin, xmax, ymax]``: a lane is only looked at for the points inside its box.
+    order, so that both give the same bits. ``boxes`` (L, 4) are the lanes' bounding boxes ``[xmin, ymin, xmax,
+    ymax]``, inflated by half a lane width + 1 m: a lane is only looked at for the points inside its box.
 
     Returns
     -------
     lane : (P,) index of the lane (-1 if none); r : (P,) lateral offset to its centre [m]; herr : (P,) heading
-    error to it [rad]; on_road : (P,) the centre within some lane, ``margin`` tolerated [m].
+    error to it [rad]; on_road : (P,) the centre within some lane, ``margin`` tolerated [m]; on_closest : (P,)
+    highway-env's own rule (``Vehicle.on_road``): the centre within the lane closest by
+    ``AbstractLane.distance_with_heading`` (``margin`` tolerated). A lane whose box leaves a point out is at
+    least its box's inflation away by that distance, so only a point with no lane nearer than the smallest
+    inflation is compared with every lane.
     """
     n_p = xy.shape[0]
     n_l = table.shape[0]
@@ -207,39 +244,29 @@ def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: Fl
     r_best = np.zeros(n_p)
     h_best = np.zeros(n_p)
     on_road = np.zeros(n_p, dtype=np.bool_)
+    on_closest = np.zeros(n_p, dtype=np.bool_)
+    exact = np.inf  # within this distance of a lane, the lanes of the boxes holding a point are the only candidates
+    for j in range(n_l):
+        exact = min(exact, table[j, 12] / 2 + 1.0 - 0.1)
     for p in range(n_p):
         x = xy[p, 0]
         y = xy[p, 1]
         best = np.inf
+        best_hw = np.inf
         for j in range(n_l):
             if x < boxes[j, 0] or x > boxes[j, 2] or y < boxes[j, 1] or y > boxes[j, 3]:
                 continue
             length = table[j, 11]
-            d0 = x - table[j, 1]
-            d1 = y - table[j, 2]
-            if table[j, 0] == 0.0:
-                s = d0 * table[j, 3] + d1 * table[j, 4]
-                r = d0 * table[j, 5] + d1 * table[j, 6]
-                head = table[j, 7]
-            elif table[j, 0] == 2.0:
-                amp = table[j, 13]
-                puls = table[j, 14]
-                s = d0 * table[j, 3] + d1 * table[j, 4]
-                r = d0 * table[j, 5] + d1 * table[j, 6] - amp * math.sin(puls * s + table[j, 15])
-                sc = min(max(s, 0.0), length)
-                head = table[j, 7] + math.atan(amp * puls * math.cos(puls * sc + table[j, 15]))
-            else:
-                radius = table[j, 8]
-                phase = table[j, 9]
-                sign = table[j, 10]
-                phi = phase + _wrap(math.atan2(d1, d0) - phase)
-                s = sign * (phi - phase) * radius
-                r = sign * (radius - math.hypot(d0, d1))
-                sc = min(max(s, 0.0), length)
-                head = sign * sc / radius + phase + _PI / 2 * sign
+            s, r, head, head_hw = _lane_point(table, j, x, y)
             inside = s >= -vehicle_length and s < length + vehicle_length
-            if inside and abs(r) <= table[j, 12] / 2 + margin:
+            on_lane = inside and abs(r) <= table[j, 12] / 2 + margin
+            if on_lane:
                 on_road[p] = True
+            # highway-env: AbstractLane.distance_with_heading (heading weight 1), then on_lane of that lane
+            hw = abs(r) + max(s - length, 0.0) + max(-s, 0.0) + abs(_wrap(theta[p] - head_hw))
+            if hw < best_hw:
+                best_hw = hw
+                on_closest[p] = on_lane
             if not inside:
                 continue
             herr = _wrap(theta[p] - head)
@@ -249,7 +276,67 @@ def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: Fl
                 lane_id[p] = j
                 r_best[p] = r
                 h_best[p] = herr
-    return lane_id, r_best, h_best, on_road
+        if best_hw > exact:  # a lane outside its box may be nearer by highway-env's distance: look at all of them
+            for j in range(n_l):
+                length = table[j, 11]
+                s, r, head, head_hw = _lane_point(table, j, x, y)
+                hw = abs(r) + max(s - length, 0.0) + max(-s, 0.0) + abs(_wrap(theta[p] - head_hw))
+                if hw < best_hw:
+                    best_hw = hw
+                    on_closest[p] = (s >= -vehicle_length and s < length + vehicle_length
+                                     and abs(r) <= table[j, 12] / 2 + margin)
+    return lane_id, r_best, h_best, on_road, on_closest
+
+
+@numba.njit(cache=True)
+def _on_closest(table: FloatArray, boxes: FloatArray, exact: float, x: float, y: float, theta: float,
+                margin: float, vehicle_length: float) -> bool:  # pragma: no cover - compiled
+    """``on_closest`` of :func:`nearest_lane` for one point."""
+    n_l = table.shape[0]
+    best_hw = np.inf
+    ok = False
+    for sweep in range(2):
+        for j in range(n_l):
+            if sweep == 0 and (x < boxes[j, 0] or x > boxes[j, 2] or y < boxes[j, 1] or y > boxes[j, 3]):
+                continue
+            length = table[j, 11]
+            s, r, _, head_hw = _lane_point(table, j, x, y)
+            hw = abs(r) + max(s - length, 0.0) + max(-s, 0.0) + abs(_wrap(theta - head_hw))
+            if hw < best_hw:
+                best_hw = hw
+                ok = s >= -vehicle_length and s < length + vehicle_length and abs(r) <= table[j, 12] / 2 + margin
+        if best_hw <= exact:
+            break
+    return ok
+
+
+@numba.njit(cache=True)
+def stays_on_closest(traj: FloatArray, n_valid: NDArray[np.intp], substeps: int, table: FloatArray,
+                     boxes: FloatArray, margin: float, vehicle_length: float) -> NDArray[np.bool_]:  # pragma: no cover
+    """Whether each trajectory stays on the road by highway-env's rule (``on_closest`` of :func:`nearest_lane`).
+
+    ``traj`` (B, n, >= 4) is ``[t, x, y, θ, ...]``; the rule is checked at ``substeps`` points per step, linearly
+    interpolated, over each trajectory's first ``n_valid`` samples (sample 0 not checked), and the check of a
+    trajectory stops at its first failing point.
+    """
+    b = traj.shape[0]
+    exact = np.inf
+    for j in range(table.shape[0]):
+        exact = min(exact, table[j, 12] / 2 + 1.0 - 0.1)
+    out = np.ones(b, dtype=np.bool_)
+    for i in range(b):
+        for k in range(1, n_valid[i]):
+            for q in range(1, substeps + 1):
+                f = q / substeps
+                x = traj[i, k - 1, 1] + f * (traj[i, k, 1] - traj[i, k - 1, 1])
+                y = traj[i, k - 1, 2] + f * (traj[i, k, 2] - traj[i, k - 1, 2])
+                th = traj[i, k - 1, 3] + f * (traj[i, k, 3] - traj[i, k - 1, 3])
+                if not _on_closest(table, boxes, exact, x, y, th, margin, vehicle_length):
+                    out[i] = False
+                    break
+            if not out[i]:
+                break
+    return out
 
 
 def nearby_lanes(network: RoadNetwork, position: FloatArray, radius: float) -> list[tuple[LaneIndex, AbstractLane]]:

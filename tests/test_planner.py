@@ -188,12 +188,57 @@ def test_compiled_lane_queries_match_the_array_forms_bit_for_bit(env_id, library
     # may differ in the last bit, hence the 1e-12 on the floats
     np.testing.assert_array_equal(fast[0], slow[0])
     np.testing.assert_array_equal(fast[3], slow[3])
+    np.testing.assert_array_equal(fast[4], slow[4])
     np.testing.assert_allclose(fast[1], slow[1], rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(fast[2], slow[2], rtol=0.0, atol=1e-12)
     s_fast, lat_fast = ctx.path.project(xy)
     s_ref, lat_ref = _project_reference(ctx.path, xy)
     np.testing.assert_allclose(s_fast, s_ref, rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(lat_fast, lat_ref, rtol=0.0, atol=1e-12)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ["roundabout-v0", "racetrack-v0", "merge-v0"])
+def test_on_closest_is_highway_envs_own_road_rule(env_id, library):
+    """``on_closest`` says what ``Vehicle.on_road`` would say: the centre lies within the lane closest by
+    ``AbstractLane.distance_with_heading`` among all lanes of the network. Checked on random points and headings
+    around the ego, with the compiled and the array form; both are on and off the road often."""
+    from planner._search import build_context
+
+    env = _env(env_id, seed=2)
+    state = WorldState.from_env(env)
+    cfg = PlannerConfig.for_env(env_id)
+    planner = PrimitivePlanner(library, cfg)
+    ctx = build_context(state, cfg, 8.0)
+    planner._ctx = ctx
+    net = env.unwrapped.road.network
+    rng = np.random.default_rng(5)
+    n = 600
+    xy = state.ego[:2] + rng.normal(0.0, 15.0, (n, 2))
+    theta = rng.uniform(-np.pi, np.pi, n)
+    expected = np.array([net.get_lane(net.get_closest_lane_index(p, h)).on_lane(p)
+                         for p, h in zip(xy, theta, strict=True)])
+    assert 0.05 < expected.mean() < 0.95
+    fast = planner._nearest_lane(xy, theta)[4]
+    lane_geometry, ctx.lane_geometry = ctx.lane_geometry, None
+    slow = planner._nearest_lane(xy, theta)[4]
+    np.testing.assert_array_equal(fast, expected)
+    np.testing.assert_array_equal(slow, expected)
+    # whole trajectories, checked between their samples: compiled (stops at the first failure) and array forms agree
+    start = state.ego[:2] + rng.normal(0.0, 10.0, (200, 2))
+    heading = rng.uniform(-np.pi, np.pi, 200)
+    t = np.arange(12) * 0.1
+    traj = np.zeros((200, 12, 5))
+    traj[:, :, 0] = t
+    traj[:, :, 1] = start[:, :1] + 8.0 * t * np.cos(heading)[:, None]
+    traj[:, :, 2] = start[:, 1:] + 8.0 * t * np.sin(heading)[:, None]
+    traj[:, :, 3] = heading[:, None] + 0.3 * t
+    valid = np.arange(12)[None, :] < rng.integers(2, 13, 200)[:, None]
+    slow_traj = planner._on_closest_lane(traj, valid)
+    ctx.lane_geometry = lane_geometry
+    fast_traj = planner._on_closest_lane(traj, valid)
+    assert 0.05 < slow_traj.mean() < 0.95
+    np.testing.assert_array_equal(fast_traj, slow_traj)
     env.close()
 
 

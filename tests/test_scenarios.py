@@ -155,6 +155,23 @@ def test_no_lane_change_across_the_racetrack_strip():
     assert not m["offroad"] and not m["crashed"] and m["duration_s"] == pytest.approx(30.0, abs=0.1)
 
 
+@pytest.mark.parametrize(("env_id", "seed"), [("roundabout-v0", 44), ("racetrack-v0", 4)])
+def test_the_ego_stays_on_the_road_as_highway_env_judges_it(env_id, seed):
+    """highway-env's ``Vehicle.on_road`` looks only at the lane closest by distance and heading. At the
+    roundabout's entry (seed 44) the ego cut 0.13 m past that lane's edge while inside a neighbouring lane, and on
+    the racetrack (seed 4) a plan touched a curve's inside edge by 1 cm between two 0.3 s on-road samples. Edges
+    and the curve candidate plan are now checked by that rule, between their samples too."""
+    from mplib import bundled_library
+
+    config = {"duration": 30} if env_id == "racetrack-v0" else None
+    runner = EpisodeRunner(env_id, "primitives", bundled_library(), env_config=config)
+    try:
+        m = runner.run(seed).metrics
+    finally:
+        runner.close()
+    assert not m["offroad"] and not m["crashed"] and m["success"]
+
+
 def test_a_path_across_the_strip_is_caught_between_samples():
     """Two samples 0.3 s apart on either side of the racetrack strip (each inside a lane, so both on the road)
     cross it; two samples inside lane 0 do not, nor does a crossing far beyond the slant's ends."""
