@@ -117,27 +117,62 @@ def restore_traffic_defaults(env: Any) -> None:
     if not path:
         return
     cls = utils.class_from_path(path)
+    if cls not in _CLASS_DEFAULTS:
+        record_traffic_defaults()
     saved = _CLASS_DEFAULTS.setdefault(cls, _class_parameters(cls))
     for k, v in saved.items():
         setattr(cls, k, v)
 
 
-def record_traffic_defaults() -> None:
-    """Record the IDM parameters of highway-env's IDM traffic classes before any env of this process builds traffic.
+def _pristine_behavior_parameters() -> dict[str, dict[str, Any]]:
+    """The :data:`_CLASS_PARAMETERS` of every class of ``highway_env.vehicle.behavior`` as its source defines them.
 
-    :func:`restore_traffic_defaults` records a class at its first call, which is after ``gym.make``: when the first
-    env of a process was intersection-v0, whose construction already builds traffic, the intersection's values
+    A private copy of the module is executed, so the values do not depend on what envs of this process already did
+    to the live classes.
+    """
+    import importlib.util
+    import inspect
+
+    import highway_env.vehicle.behavior as live
+
+    spec = importlib.util.spec_from_file_location("_mplib_pristine_behavior", inspect.getfile(live))
+    if spec is None or spec.loader is None:  # pragma: no cover - a highway-env installed without sources
+        return {}
+    copy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(copy)
+    return {name: _class_parameters(obj) for name, obj in vars(copy).items()
+            if isinstance(obj, type) and obj.__module__ == "_mplib_pristine_behavior"}
+
+
+def record_traffic_defaults() -> None:
+    """Record the IDM parameters of highway-env's IDM traffic classes, as highway-env defines them.
+
+    :func:`restore_traffic_defaults` used to record a class at its first call, which is after ``gym.make``: when the
+    first env of a process was intersection-v0, whose construction already builds traffic, the intersection's values
     were recorded as the defaults, and every later episode of any scenario drove with them (two-way-v0 after
-    intersection-v0 in one benchmark process: 1,230 emergency plans instead of 303). Called by
-    :func:`make_highway_env` before it makes an env.
+    intersection-v0 in one benchmark process: 1,230 emergency plans instead of 303). Recording what was on the
+    classes before the first driver was not enough either: an intersection-v0 made with ``gym.make`` before it (a
+    test, a user's own script) had already changed them. The classes of ``highway_env.vehicle.behavior`` therefore
+    get the values of their source (:func:`_pristine_behavior_parameters`); other subclasses of ``IDMVehicle``
+    (a user's own) get the values they have when first seen. Called by :func:`make_highway_env` before it makes an
+    env.
     """
     from highway_env.vehicle.behavior import IDMVehicle
 
+    pristine: dict[str, dict[str, Any]] | None = None
     stack = [IDMVehicle]
     while stack:
         cls = stack.pop()
-        _CLASS_DEFAULTS.setdefault(cls, _class_parameters(cls))
         stack.extend(cls.__subclasses__())
+        if cls in _CLASS_DEFAULTS:
+            continue
+        if cls.__module__ == "highway_env.vehicle.behavior":
+            if pristine is None:
+                pristine = _pristine_behavior_parameters()
+            if cls.__qualname__ in pristine:
+                _CLASS_DEFAULTS[cls] = pristine[cls.__qualname__]
+                continue
+        _CLASS_DEFAULTS[cls] = _class_parameters(cls)
 
 
 def install_ego(env: Any, old: Any, new: Any) -> None:

@@ -126,6 +126,30 @@ def test_traffic_defaults_survive_an_intersection_as_the_first_env_of_a_process(
     assert out.returncode == 0, out.stderr[-2000:]
 
 
+def test_traffic_defaults_survive_an_intersection_made_before_the_first_driver() -> None:
+    """An intersection-v0 made with ``gym.make`` before mplib's first driver (another test of the process, a user's
+    script) had changed the IDM class already, and the driver recorded its values as the defaults: the CI suite's
+    in-process sweep reference then disagreed with fresh Dask workers. The defaults now come from highway-env's
+    own source."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.filterwarnings('ignore')\n"
+        "import gymnasium as gym, highway_env\n"
+        "from highway_env.vehicle.behavior import IDMVehicle as I, LinearVehicle as L\n"
+        "keys = ('DISTANCE_WANTED', 'COMFORT_ACC_MAX', 'COMFORT_ACC_MIN', 'TIME_WANTED')\n"
+        "pristine = [getattr(c, k) for c in (I, L) for k in keys]\n"
+        "e = gym.make('intersection-v0'); e.reset(seed=0); e.close()\n"
+        "assert [getattr(c, k) for c in (I, L) for k in keys] != pristine\n"
+        "from sim import TrajectoryDriver\n"
+        "h = TrajectoryDriver('two-way-v0'); h.reset(seed=0); h.close()\n"
+        "assert [getattr(c, k) for c in (I, L) for k in keys] == pristine, [getattr(I, k) for k in keys]\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
 def test_lane_gaps_find_the_racetrack_strip_and_nothing_else():
     """racetrack-v0's slant f -> g: lane centres 5.087 m apart at a width of 5 m leave 8.7 cm of non-road."""
     import gymnasium as gym
