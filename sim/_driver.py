@@ -125,7 +125,7 @@ def restore_traffic_defaults(env: Any) -> None:
 
 
 def _pristine_behavior_parameters() -> dict[str, dict[str, Any]]:
-    """The :data:`_CLASS_PARAMETERS` of every class of ``highway_env.vehicle.behavior`` as its source defines them.
+    """Return the :data:`_CLASS_PARAMETERS` of every class of ``highway_env.vehicle.behavior`` as its source has them.
 
     A private copy of the module is executed, so the values do not depend on what envs of this process already did
     to the live classes.
