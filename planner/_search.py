@@ -373,6 +373,15 @@ def _road_check_columns(n_steps: int) -> IntArray:
     return cols
 
 
+def _heading_at(lane: AbstractLane, s: FloatArray) -> FloatArray:
+    """highway-env's ``lane.heading_at`` at every arc length of ``s`` (unclipped), in one call where it vectorises."""
+    try:
+        head = np.asarray(lane.heading_at(s), dtype=np.float64)
+    except (TypeError, ValueError):  # a lane class whose heading_at takes one float
+        head = np.array([float(lane.heading_at(float(q))) for q in s])
+    return np.broadcast_to(head, s.shape) if head.ndim == 0 else head
+
+
 def _lane_box(lane: object) -> FloatArray:
     """Inflated bounding box of a lane's centre line (cached per lane object)."""
     hit = _BOX_CACHE.get(id(lane))
@@ -845,7 +854,7 @@ class PrimitivePlanner:
         for _, lane in ctx.lanes:  # highway-env's own rule (Vehicle.on_road) compares every lane
             s, r = lane_local(lane, xy)
             length = float(lane.length)  # type: ignore[attr-defined]
-            head = np.array([float(lane.heading_at(float(q))) for q in s])  # type: ignore[attr-defined]
+            head = _heading_at(lane, s)
             hw = np.abs(r) + np.maximum(s - length, 0.0) + np.maximum(-s, 0.0) + np.abs(wrap_angle(theta - head))
             closer = hw < best_hw
             best_hw[closer] = hw[closer]
