@@ -222,9 +222,14 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             continue
         s_o, r_o = lane_local(ego_lane, prediction.xy[i, 0])
         behind = float(s_o) < float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])
-        if behind and before and not same:
+        if before and not same:
             along = abs(float(wrap_angle(prediction.heading[i, 0] - lane_heading(ego_lane, s_o)))) < 0.25 * math.pi
-            behind = along and abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0))
+            behind = behind and along and abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0))
+            # measured in the ego's lane, that fails where the road's curvature changes sign at the joint
+            # (racetrack-v0's S-bends): then the follower must drive along its own lane, which runs into the ego's
+            behind = behind or _follows_into(state.road.network.get_lane(li), ego_lane, prediction.xy[i, 0],
+                                             float(prediction.heading[i, 0]),
+                                             float(s_ego) - 0.5 * (state.ego_length + prediction.length[i]))
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     allow = None
@@ -371,6 +376,27 @@ def _road_check_columns(n_steps: int) -> IntArray:
     cols = np.unique(np.concatenate([np.arange(0, n_steps, 3), [n_steps - 1]]))
     cols.setflags(write=False)
     return cols
+
+
+def _follows_into(lane: AbstractLane, ego_lane: AbstractLane, xy: FloatArray, heading: float, s_rear: float) -> bool:
+    """Whether a road user on ``lane``, the ego lane's predecessor, drives along it into the ego's lane behind the ego.
+
+    ``lane`` must end where ``ego_lane`` starts, in its direction (two-way-v0's oncoming lane ends there too, the
+    other way round); the road user must be on ``lane`` heading along it, and ``s_rear`` [m] (the ego's rear less
+    the road user's half length, in ``ego_lane``) must lie ahead of its centre, measured along both lanes.
+    """
+    length = float(lane.length)
+    joint = lane_position(lane, np.array([length]), 0.0)[0] - lane_position(ego_lane, np.array([0.0]), 0.0)[0]
+    half_width = 0.5 * float(ego_lane.width_at(0.0))
+    turn = float(wrap_angle(lane_heading(lane, np.array([length]))[0] - lane_heading(ego_lane, np.array([0.0]))[0]))
+    if float(np.hypot(*joint)) > half_width or abs(turn) > 0.25 * math.pi:
+        return False
+    s_arr, r_arr = lane_local(lane, np.asarray(xy, dtype=np.float64)[None])
+    s_o, r_o = float(s_arr[0]), float(r_arr[0])
+    if not 0.0 <= s_o <= length or abs(r_o) > 0.5 * float(lane.width_at(s_o)):
+        return False
+    along = abs(float(wrap_angle(heading - lane_heading(lane, np.array([s_o]))[0]))) < 0.25 * math.pi
+    return bool(along and (length - s_o) + s_rear > 0.0)
 
 
 def _heading_at(lane: AbstractLane, s: FloatArray) -> FloatArray:

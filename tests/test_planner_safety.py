@@ -535,3 +535,43 @@ def test_a_follower_on_the_previous_road_segment_is_a_follower(library):
     planner = PrimitivePlanner(library, cfg)
     planner.plan(state)
     assert not planner.info.emergency
+
+
+def test_a_follower_before_an_s_bend_is_a_follower():
+    """racetrack-v0 seed 926 (seeds 900-929, unseen): the ego entered the S-bend's second curve with a car 10 m
+    behind it on the first. Measured in the ego's lane, whose curvature has the other sign, that car was neither
+    along nor inside it, so it was not recognised as a follower (which brakes for the ego). Every slowing plan then
+    ran into its prediction, the search was left with plans too fast for the curve, and the ego made an emergency
+    stop in front of it and was rear-ended. A car on the lane that runs into the ego's, along it and behind the ego,
+    is now a follower; two-way-v0's oncoming lane, which also ends where the ego's starts, is not."""
+    import gymnasium as gym
+
+    from mplib import bundled_library
+    from planner._search import _follows_into
+    from sim._evaluate import EpisodeRunner
+
+    env = gym.make("racetrack-v0")
+    env.reset(seed=0)
+    net = env.unwrapped.road.network
+    env.close()
+    before, ego_lane = net.get_lane(("d", "e", 1)), net.get_lane(("e", "f", 1))
+    behind = before.position(before.length - 10.0, 0.0)
+    heading = float(before.heading_at(before.length - 10.0))
+    assert _follows_into(before, ego_lane, behind, heading, 2.0)
+    assert not _follows_into(before, ego_lane, behind, heading + np.pi, 2.0)  # driving the other way
+    assert not _follows_into(before, ego_lane, before.position(before.length - 1.0, 0.0), heading, -5.0)  # ahead
+    assert not _follows_into(before, net.get_lane(("e", "f", 0)), behind, heading, 2.0)  # runs into lane 0 elsewhere
+    env = gym.make("two-way-v0")
+    env.reset(seed=0)
+    net = env.unwrapped.road.network
+    env.close()
+    oncoming, ego_lane = net.get_lane(("b", "a", 0)), net.get_lane(("a", "b", 0))
+    at = oncoming.position(oncoming.length - 10.0, 0.0)
+    assert not _follows_into(oncoming, ego_lane, at, float(oncoming.heading_at(0.0)), 2.0)
+
+    runner = EpisodeRunner("racetrack-v0", "primitives", bundled_library(), env_config={"duration": 30})
+    try:
+        m = runner.run(926).metrics
+    finally:
+        runner.close()
+    assert not m["crashed"] and not m["offroad"] and m["emergency_plans"] == 0
