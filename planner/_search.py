@@ -227,9 +227,11 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             behind = behind and along and abs(float(r_o)) < 0.5 * float(ego_lane.width_at(0.0))
             # measured in the ego's lane, that fails where the road's curvature changes sign at the joint
             # (racetrack-v0's S-bends): then the follower must drive along its own lane, which runs into the ego's
-            behind = behind or _follows_into(state.road.network.get_lane(li), ego_lane, prediction.xy[i, 0],
-                                             float(prediction.heading[i, 0]),
-                                             float(s_ego) - 0.5 * (state.ego_length + prediction.length[i]))
+            # and into no other (at a junction it may go straight on and never see the ego: intersection-v0 seed 85)
+            network = state.road.network
+            behind = behind or (len(network.graph.get(li[1], {})) == 1 and _follows_into(
+                network.get_lane(li), ego_lane, prediction.xy[i, 0], float(prediction.heading[i, 0]),
+                float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])))
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     allow = None
@@ -380,6 +382,8 @@ def _road_check_columns(n_steps: int) -> IntArray:
 
 def _follows_into(lane: AbstractLane, ego_lane: AbstractLane, xy: FloatArray, heading: float, s_rear: float) -> bool:
     """Whether a road user on ``lane``, the ego lane's predecessor, drives along it into the ego's lane behind the ego.
+
+    The caller makes sure that ``lane`` leads into no other road segment (a junction's approach lane branches).
 
     ``lane`` must end where ``ego_lane`` starts, in its direction (two-way-v0's oncoming lane ends there too, the
     other way round); the road user must be on ``lane`` heading along it, and ``s_rear`` [m] (the ego's rear less
