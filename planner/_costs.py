@@ -306,7 +306,7 @@ def warm_up_kernels() -> None:
     if _WARM:
         return
     from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
-    from planner._road import _project, nearest_lane, stays_on_closest
+    from planner._road import _project, nearest_lane, on_closest_lane, stays_on_closest
     from planner._rollout import _superpose_kinematic
 
     one = np.zeros((2, 1, 3, 2))
@@ -315,6 +315,7 @@ def warm_up_kernels() -> None:
 
     table = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 100.0, 4.0, 0.0, 0.0, 0.0]])
     nearest_lane(np.zeros((1, 2)), np.zeros(1), table, np.array([[-10.0, -10.0, 110.0, 10.0]]), 0.0, 5.0)
+    on_closest_lane(np.zeros((1, 2)), np.zeros(1), table, np.array([[-10.0, -10.0, 110.0, 10.0]]), 0.0, 5.0)
     stays_on_closest(np.zeros((1, 2, 5)), np.full(1, 2, dtype=np.intp), 3, table,
                      np.array([[-10.0, -10.0, 110.0, 10.0]]), 0.0, 5.0)
     _project(np.zeros((1, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([0.0, 1.0]))

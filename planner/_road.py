@@ -220,9 +220,9 @@ def _lane_point(table: FloatArray, j: int, x: float, y: float
 
 @numba.njit(cache=True)
 def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: FloatArray, margin: float,
-                 vehicle_length: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.bool_],
+                 vehicle_length: float) -> tuple[NDArray[np.intp], FloatArray, FloatArray,
                                                  NDArray[np.bool_]]:  # pragma: no cover - compiled
-    """Nearest lane of each point (by ``|r| + 5 |heading error|``), its offset and heading error, on-road flags.
+    """Nearest lane of each point (by ``|r| + 5 |heading error|``), its offset and heading error, on-road flag.
 
     The compiled form of ``PrimitivePlanner._nearest_lane`` for roads of straight, sine and circular lanes
     (:func:`lane_table`): the same formulas as :func:`lane_local` and :func:`lane_heading`, in the same
@@ -232,11 +232,7 @@ def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: Fl
     Returns
     -------
     lane : (P,) index of the lane (-1 if none); r : (P,) lateral offset to its centre [m]; herr : (P,) heading
-    error to it [rad]; on_road : (P,) the centre within some lane, ``margin`` tolerated [m]; on_closest : (P,)
-    highway-env's own rule (``Vehicle.on_road``): the centre within the lane closest by
-    ``AbstractLane.distance_with_heading`` (``margin`` tolerated). A lane whose box leaves a point out is at
-    least its box's inflation away by that distance, so only a point with no lane nearer than the smallest
-    inflation is compared with every lane.
+    error to it [rad]; on_road : (P,) the centre within some lane, ``margin`` tolerated [m].
     """
     n_p = xy.shape[0]
     n_l = table.shape[0]
@@ -244,29 +240,18 @@ def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: Fl
     r_best = np.zeros(n_p)
     h_best = np.zeros(n_p)
     on_road = np.zeros(n_p, dtype=np.bool_)
-    on_closest = np.zeros(n_p, dtype=np.bool_)
-    exact = np.inf  # within this distance of a lane, the lanes of the boxes holding a point are the only candidates
-    for j in range(n_l):
-        exact = min(exact, table[j, 12] / 2 + 1.0 - 0.1)
     for p in range(n_p):
         x = xy[p, 0]
         y = xy[p, 1]
         best = np.inf
-        best_hw = np.inf
         for j in range(n_l):
             if x < boxes[j, 0] or x > boxes[j, 2] or y < boxes[j, 1] or y > boxes[j, 3]:
                 continue
             length = table[j, 11]
-            s, r, head, head_hw = _lane_point(table, j, x, y)
+            s, r, head, _ = _lane_point(table, j, x, y)
             inside = s >= -vehicle_length and s < length + vehicle_length
-            on_lane = inside and abs(r) <= table[j, 12] / 2 + margin
-            if on_lane:
+            if inside and abs(r) <= table[j, 12] / 2 + margin:
                 on_road[p] = True
-            # highway-env: AbstractLane.distance_with_heading (heading weight 1), then on_lane of that lane
-            hw = abs(r) + max(s - length, 0.0) + max(-s, 0.0) + abs(_wrap(theta[p] - head_hw))
-            if hw < best_hw:
-                best_hw = hw
-                on_closest[p] = on_lane
             if not inside:
                 continue
             herr = _wrap(theta[p] - head)
@@ -276,22 +261,31 @@ def nearest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: Fl
                 lane_id[p] = j
                 r_best[p] = r
                 h_best[p] = herr
-        if best_hw > exact:  # a lane outside its box may be nearer by highway-env's distance: look at all of them
-            for j in range(n_l):
-                length = table[j, 11]
-                s, r, head, head_hw = _lane_point(table, j, x, y)
-                hw = abs(r) + max(s - length, 0.0) + max(-s, 0.0) + abs(_wrap(theta[p] - head_hw))
-                if hw < best_hw:
-                    best_hw = hw
-                    on_closest[p] = (s >= -vehicle_length and s < length + vehicle_length
-                                     and abs(r) <= table[j, 12] / 2 + margin)
-    return lane_id, r_best, h_best, on_road, on_closest
+    return lane_id, r_best, h_best, on_road
+
+
+@numba.njit(cache=True)
+def _exact_within(table: FloatArray) -> float:  # pragma: no cover - compiled
+    """Distance (highway-env's) within which a point's closest lane is among the lanes whose box holds it [m].
+
+    A lane whose box (:func:`nearest_lane`) leaves a point out is at least the box's inflation, half its width +
+    1 m, away by ``AbstractLane.distance_with_heading``; 0.1 m are kept in hand for the sampled box outline.
+    """
+    exact = np.inf
+    for j in range(table.shape[0]):
+        exact = min(exact, table[j, 12] / 2 + 1.0 - 0.1)
+    return exact
 
 
 @numba.njit(cache=True)
 def _on_closest(table: FloatArray, boxes: FloatArray, exact: float, x: float, y: float, theta: float,
                 margin: float, vehicle_length: float) -> bool:  # pragma: no cover - compiled
-    """``on_closest`` of :func:`nearest_lane` for one point."""
+    """highway-env's own road rule (``Vehicle.on_road``) at one point.
+
+    The centre must lie within the lane closest by ``AbstractLane.distance_with_heading`` (``margin`` tolerated).
+    The lanes whose box holds the point are compared first, and every lane only when none of them is within
+    ``exact`` (:func:`_exact_within`).
+    """
     n_l = table.shape[0]
     best_hw = np.inf
     ok = False
@@ -311,18 +305,30 @@ def _on_closest(table: FloatArray, boxes: FloatArray, exact: float, x: float, y:
 
 
 @numba.njit(cache=True)
+def on_closest_lane(xy: FloatArray, theta: FloatArray, table: FloatArray, boxes: FloatArray, margin: float,
+                    vehicle_length: float) -> NDArray[np.bool_]:  # pragma: no cover - compiled
+    """highway-env's own road rule (:func:`_on_closest`) at each point.
+
+    The compiled form of ``PrimitivePlanner._on_closest``.
+    """
+    exact = _exact_within(table)
+    out = np.zeros(xy.shape[0], dtype=np.bool_)
+    for p in range(xy.shape[0]):
+        out[p] = _on_closest(table, boxes, exact, xy[p, 0], xy[p, 1], theta[p], margin, vehicle_length)
+    return out
+
+
+@numba.njit(cache=True)
 def stays_on_closest(traj: FloatArray, n_valid: NDArray[np.intp], substeps: int, table: FloatArray,
                      boxes: FloatArray, margin: float, vehicle_length: float) -> NDArray[np.bool_]:  # pragma: no cover
-    """Whether each trajectory stays on the road by highway-env's rule (``on_closest`` of :func:`nearest_lane`).
+    """Whether each trajectory stays on the road by highway-env's rule (:func:`_on_closest`).
 
     ``traj`` (B, n, >= 4) is ``[t, x, y, θ, ...]``; the rule is checked at ``substeps`` points per step, linearly
     interpolated, over each trajectory's first ``n_valid`` samples (sample 0 not checked), and the check of a
     trajectory stops at its first failing point.
     """
     b = traj.shape[0]
-    exact = np.inf
-    for j in range(table.shape[0]):
-        exact = min(exact, table[j, 12] / 2 + 1.0 - 0.1)
+    exact = _exact_within(table)
     out = np.ones(b, dtype=np.bool_)
     for i in range(b):
         for k in range(1, n_valid[i]):

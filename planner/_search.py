@@ -63,6 +63,7 @@ from planner._road import (
     lane_table,
     nearby_lanes,
     nearest_lane,
+    on_closest_lane,
     reference_path,
     route_lane_chain,
     route_lanes,
@@ -123,8 +124,8 @@ class SearchContext:
     keep_route : bool
         At a regulated junction, reject edges that end off the route's lane (see ``PrimitivePlanner.plan``).
     closest_rule : bool
-        Edges must also stay on the road as highway-env judges it (:meth:`PrimitivePlanner._nearest_lane`'s
-        ``on_closest``); off while the ego itself is not (nothing could pass).
+        Edges must also stay on the road as highway-env judges it (:meth:`PrimitivePlanner._on_closest`); off
+        while the ego itself is not (nothing could pass).
     lane_gap : ndarray of bool, shape (L, L)
         Pairs of ``lanes`` with a strip of non-road between them (:func:`planner._road.lane_gaps`): no edge may
         cross it.
@@ -715,7 +716,7 @@ class PrimitivePlanner:
         go = ctx.go_plan
         if go is None:
             return traj
-        if ctx.gate is None and ctx.closest_rule and not self._on_closest_lane(go[None], None)[0]:
+        if ctx.gate is None and ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
             return traj  # the curve candidate leaves the road as highway-env judges it (roundabout seed 44)
         if traj is not None:
             k = min(go.shape[0], traj.shape[0]) - 1
@@ -744,9 +745,8 @@ class PrimitivePlanner:
         st = ctx.state
         x, y, th, v = (float(c) for c in st.ego)
         s_root, _ = ctx.path.project(st.ego[None, :2])
-        root = self._nearest_lane(np.array([[x, y]]), np.array([th]))
-        root_lane = root[0][0]
-        ctx.closest_rule = bool(root[4][0])
+        root_lane = self._nearest_lane(np.array([[x, y]]), np.array([th]))[0][0]
+        ctx.closest_rule = bool(self._on_closest(np.array([[x, y]]), np.array([th]))[0])
         # node table (struct of lists): state, rates, time index, cost, parent, edge
         nodes: dict[str, list] = {"x": [x], "y": [y], "th": [th], "v": [v], "w": [float(yd0[0])],
                                   "a": [float(yd0[1])], "k": [0], "cost": [0.0], "parent": [-1],
@@ -830,8 +830,8 @@ class PrimitivePlanner:
         return chosen
 
     def _nearest_lane(self, xy: FloatArray, theta: FloatArray) -> tuple[IntArray, FloatArray, FloatArray,
-                                                                           NDArray[np.bool_], NDArray[np.bool_]]:
-        """Nearest lane of each point (by |r| + heading error), its offset and heading error, on-road flags.
+                                                                           NDArray[np.bool_]]:
+        """Nearest lane of each point (by |r| + heading error), its offset and heading error, on-road flag.
 
         Parameters
         ----------
@@ -844,8 +844,6 @@ class PrimitivePlanner:
         r : (P,) lateral offset to that lane's centre [m]
         herr : (P,) heading error to that lane [rad]
         on_road : bool (P,) centre within some lane
-        on_closest : bool (P,) centre within the lane that highway-env judges it by (``Vehicle.on_road``: the
-            closest lane by ``AbstractLane.distance_with_heading``)
         """
         ctx = self._ctx
         if ctx.lane_geometry is not None:  # straight and circular lanes only: the compiled form
@@ -858,8 +856,6 @@ class PrimitivePlanner:
         r_best = np.zeros(p)
         h_best = np.zeros(p)
         on_road = np.zeros(p, dtype=bool)
-        best_hw = np.full(p, np.inf)
-        on_closest = np.zeros(p, dtype=bool)
         margin = self.config.offroad_margin
         box = ctx.lane_boxes  # (L, 4): xmin, ymin, xmax, ymax, inflated
         inside_box = ((xy[None, :, 0] >= box[:, 0:1]) & (xy[None, :, 0] <= box[:, 2:3])
@@ -881,7 +877,23 @@ class PrimitivePlanner:
             lane_id[upd] = j
             r_best[upd] = r[better]
             h_best[upd] = herr[better]
-        for _, lane in ctx.lanes:  # highway-env's own rule (Vehicle.on_road) compares every lane
+        return lane_id, r_best, h_best, on_road
+
+    def _on_closest(self, xy: FloatArray, theta: FloatArray) -> NDArray[np.bool_]:
+        """highway-env's own road rule (``Vehicle.on_road``) at each point.
+
+        The centre must lie within the lane closest by ``AbstractLane.distance_with_heading``, ``offroad_margin``
+        tolerated.
+        """
+        ctx = self._ctx
+        margin = self.config.offroad_margin
+        if ctx.lane_geometry is not None:  # straight, sine and circular lanes only: the compiled form
+            return on_closest_lane(np.ascontiguousarray(xy, dtype=np.float64),
+                                   np.ascontiguousarray(theta, dtype=np.float64), ctx.lane_geometry, ctx.lane_boxes,
+                                   float(margin), float(AbstractLane.VEHICLE_LENGTH))
+        best_hw = np.full(xy.shape[0], np.inf)
+        on_closest = np.zeros(xy.shape[0], dtype=bool)
+        for _, lane in ctx.lanes:  # every lane, as highway-env compares them
             s, r = lane_local(lane, xy)
             length = float(lane.length)  # type: ignore[attr-defined]
             head = _heading_at(lane, s)
@@ -890,9 +902,9 @@ class PrimitivePlanner:
             best_hw[closer] = hw[closer]
             on_closest[closer] = ((s >= -lane.VEHICLE_LENGTH) & (s < length + lane.VEHICLE_LENGTH)  # type: ignore[attr-defined]
                                   & (np.abs(r) <= float(lane.width_at(0.0)) / 2 + margin))[closer]  # type: ignore[attr-defined]
-        return lane_id, r_best, h_best, on_road, on_closest
+        return on_closest
 
-    def _on_closest_lane(self, traj: FloatArray, valid: NDArray[np.bool_] | None) -> NDArray[np.bool_]:
+    def _stays_on_closest(self, traj: FloatArray, valid: NDArray[np.bool_] | None) -> NDArray[np.bool_]:
         """Whether each trajectory (B, n, 5) stays on the road as highway-env judges it, sample 0 excepted.
 
         The check runs at :data:`CLOSEST_RULE_SUBSTEPS` points per step, linearly interpolated as
@@ -909,7 +921,7 @@ class PrimitivePlanner:
         frac = np.arange(1, m + 1) / m  # (m,): the last is the next sample itself
         a, c = traj[:, :-1, 1:4], traj[:, 1:, 1:4]  # (B, n-1, 3) [x, y, θ]
         pts = a[:, :, None, :] + frac[None, None, :, None] * (c - a)[:, :, None, :]  # (B, n-1, m, 3)
-        ok = self._nearest_lane(pts[..., :2].reshape(-1, 2), pts[..., 2].reshape(-1))[4].reshape(b, n - 1, m)
+        ok = self._on_closest(pts[..., :2].reshape(-1, 2), pts[..., 2].reshape(-1)).reshape(b, n - 1, m)
         if valid is not None:
             ok |= ~valid[:, 1:, None]
         return np.all(ok, axis=(1, 2))
@@ -947,17 +959,17 @@ class PrimitivePlanner:
         cols = _road_check_columns(n_steps)
         pts = traj[:, cols, 1:3].reshape(-1, 2)
         ths = traj[:, cols, 3].reshape(-1)
-        _, _, _, on_road, _ = self._nearest_lane(pts, ths)
+        _, _, _, on_road = self._nearest_lane(pts, ths)
         on_road = on_road.reshape(b, cols.shape[0]) | ~valid[:, cols]
         keep = feasible & np.all(on_road, axis=1)
         end_xy = traj[rows, last, 1:3]
         end_th = traj[rows, last, 3]
-        lane_end, r_end, h_end, end_on_road, _ = self._nearest_lane(end_xy, end_th)
+        lane_end, r_end, h_end, end_on_road = self._nearest_lane(end_xy, end_th)
         keep &= end_on_road
         if ctx.closest_rule:  # and on the road as highway-env judges it, between the samples too
             alive = np.flatnonzero(keep)
             if alive.size:
-                keep[alive] = self._on_closest_lane(traj[alive], valid[alive])
+                keep[alive] = self._stays_on_closest(traj[alive], valid[alive])
         if ctx.lane_gap.any():  # no crossing of a strip of non-road between two lanes (planner._road.lane_gaps)
             keep &= ~_crosses_strips(ctx, traj[:, cols, 1:3], valid[:, cols], end_xy)
         # the interaction check (the costliest step) computes only the edges that passed the checks above; its

@@ -180,15 +180,15 @@ def test_compiled_lane_queries_match_the_array_forms_bit_for_bit(env_id, library
     xy = driver_state.ego[:2] + rng.normal(0.0, 12.0, (4000, 2))
     theta = rng.uniform(-4.0, 4.0, 4000)
     planner._ctx = ctx
-    fast = planner._nearest_lane(xy, theta)
+    fast, fast_closest = planner._nearest_lane(xy, theta), planner._on_closest(xy, theta)
     ctx.lane_geometry = None
-    slow = planner._nearest_lane(xy, theta)
+    slow, slow_closest = planner._nearest_lane(xy, theta), planner._on_closest(xy, theta)
     assert 0.1 < np.mean(fast[3]) < 0.9 and np.mean(fast[0] >= 0) > 0.3  # on and off the road, some lane found
     # bit for bit where numpy's trigonometry is libm's (this project's box); numpy's SIMD versions on other CPUs
     # may differ in the last bit, hence the 1e-12 on the floats
     np.testing.assert_array_equal(fast[0], slow[0])
     np.testing.assert_array_equal(fast[3], slow[3])
-    np.testing.assert_array_equal(fast[4], slow[4])
+    np.testing.assert_array_equal(fast_closest, slow_closest)
     np.testing.assert_allclose(fast[1], slow[1], rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(fast[2], slow[2], rtol=0.0, atol=1e-12)
     s_fast, lat_fast = ctx.path.project(xy)
@@ -219,9 +219,9 @@ def test_on_closest_is_highway_envs_own_road_rule(env_id, library):
     expected = np.array([net.get_lane(net.get_closest_lane_index(p, h)).on_lane(p)
                          for p, h in zip(xy, theta, strict=True)])
     assert 0.05 < expected.mean() < 0.95
-    fast = planner._nearest_lane(xy, theta)[4]
+    fast = planner._on_closest(xy, theta)
     lane_geometry, ctx.lane_geometry = ctx.lane_geometry, None
-    slow = planner._nearest_lane(xy, theta)[4]
+    slow = planner._on_closest(xy, theta)
     np.testing.assert_array_equal(fast, expected)
     np.testing.assert_array_equal(slow, expected)
     # whole trajectories, checked between their samples: compiled (stops at the first failure) and array forms agree
@@ -234,9 +234,9 @@ def test_on_closest_is_highway_envs_own_road_rule(env_id, library):
     traj[:, :, 2] = start[:, 1:] + 8.0 * t * np.sin(heading)[:, None]
     traj[:, :, 3] = heading[:, None] + 0.3 * t
     valid = np.arange(12)[None, :] < rng.integers(2, 13, 200)[:, None]
-    slow_traj = planner._on_closest_lane(traj, valid)
+    slow_traj = planner._stays_on_closest(traj, valid)
     ctx.lane_geometry = lane_geometry
-    fast_traj = planner._on_closest_lane(traj, valid)
+    fast_traj = planner._stays_on_closest(traj, valid)
     assert 0.05 < slow_traj.mean() < 0.95
     np.testing.assert_array_equal(fast_traj, slow_traj)
     env.close()
