@@ -68,6 +68,17 @@ def base_state() -> Iterator[Any]:
     env.close()
 
 
+def road_network(env_id: str, seed: int = 0) -> Any:
+    """The road network of a highway-env scenario after ``reset(seed)`` (the env itself is closed)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    network = env.unwrapped.road.network
+    env.close()
+    return network
+
+
 def car(x: float, lane: int, v: float, target_speed: float | None = None, lanes: tuple[str, str] = ("0", "1")
         ) -> Any:
     """An IDM ``OtherVehicle`` at ``x`` [m] on the centre of lane ``lane`` (4 m lanes), heading along the road."""

@@ -15,7 +15,7 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 import pytest
-from conftest import IDM
+from conftest import IDM, road_network
 from conftest import car as _car
 from conftest import scene as _scene
 from hypothesis import HealthCheck, given, settings
@@ -544,16 +544,11 @@ def test_a_follower_before_an_s_bend_is_a_follower():
     ran into its prediction, the search was left with plans too fast for the curve, and the ego made an emergency
     stop in front of it and was rear-ended. A car on the lane that runs into the ego's, along it and behind the ego,
     is now a follower; two-way-v0's oncoming lane, which also ends where the ego's starts, is not."""
-    import gymnasium as gym
-
     from mplib import bundled_library
     from planner._search import _follows_into
     from sim._evaluate import EpisodeRunner
 
-    env = gym.make("racetrack-v0")
-    env.reset(seed=0)
-    net = env.unwrapped.road.network
-    env.close()
+    net = road_network("racetrack-v0")
     before, ego_lane = net.get_lane(("d", "e", 1)), net.get_lane(("e", "f", 1))
     behind = before.position(before.length - 10.0, 0.0)
     heading = float(before.heading_at(before.length - 10.0))
@@ -561,10 +556,7 @@ def test_a_follower_before_an_s_bend_is_a_follower():
     assert not _follows_into(before, ego_lane, behind, heading + np.pi, 2.0)  # driving the other way
     assert not _follows_into(before, ego_lane, before.position(before.length - 1.0, 0.0), heading, -5.0)  # ahead
     assert not _follows_into(before, net.get_lane(("e", "f", 0)), behind, heading, 2.0)  # runs into lane 0 elsewhere
-    env = gym.make("two-way-v0")
-    env.reset(seed=0)
-    net = env.unwrapped.road.network
-    env.close()
+    net = road_network("two-way-v0")
     oncoming, ego_lane = net.get_lane(("b", "a", 0)), net.get_lane(("a", "b", 0))
     at = oncoming.position(oncoming.length - 10.0, 0.0)
     assert not _follows_into(oncoming, ego_lane, at, float(oncoming.heading_at(0.0)), 2.0)

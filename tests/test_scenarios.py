@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import road_network
 
 from mplib import toy_library
 from sim import SCENARIOS
@@ -106,31 +107,18 @@ def test_episode_does_not_depend_on_scenarios_run_before_it() -> None:
     assert highway() == before
 
 
-def test_traffic_defaults_survive_an_intersection_as_the_first_env_of_a_process() -> None:
-    """The defaults were recorded at the first reset, after ``gym.make``: with intersection-v0 as the process's first
-    env its construction had already set the intersection's IDM on the class, and every later episode used it."""
-    import subprocess
-    import sys
-
-    code = (
-        "from highway_env.vehicle.behavior import IDMVehicle as I\n"
-        "keys = ('DISTANCE_WANTED', 'COMFORT_ACC_MAX', 'COMFORT_ACC_MIN', 'TIME_WANTED')\n"
-        "pristine = [getattr(I, k) for k in keys]\n"
-        "from sim import TrajectoryDriver\n"
-        "d = TrajectoryDriver('intersection-v0'); d.reset(seed=0); d.close()\n"
-        "assert [getattr(I, k) for k in keys] != pristine, 'intersection-v0 no longer changes the class'\n"
-        "h = TrajectoryDriver('two-way-v0'); h.reset(seed=0); h.close()\n"
-        "assert [getattr(I, k) for k in keys] == pristine, [getattr(I, k) for k in keys]\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-
-
-def test_traffic_defaults_survive_an_intersection_made_before_the_first_driver() -> None:
-    """An intersection-v0 made with ``gym.make`` before mplib's first driver (another test of the process, a user's
-    script) had changed the IDM class already, and the driver recorded its values as the defaults: the CI suite's
-    in-process sweep reference then disagreed with fresh Dask workers. The defaults now come from highway-env's
-    own source."""
+@pytest.mark.parametrize("intersection_first", [
+    # the defaults were recorded at the first reset, after ``gym.make``: with intersection-v0 as the process's first
+    # env its construction had already set the intersection's IDM on the class, and every later episode used it
+    "from sim import TrajectoryDriver\nd = TrajectoryDriver('intersection-v0'); d.reset(seed=0); d.close()\n",
+    # an intersection-v0 made with ``gym.make`` before mplib's first driver (another test of the process, a user's
+    # script) had changed the class already, and the driver recorded its values as the defaults: the CI suite's
+    # in-process sweep reference then disagreed with fresh Dask workers
+    "e = gym.make('intersection-v0'); e.reset(seed=0); e.close()\nfrom sim import TrajectoryDriver\n",
+], ids=["through_the_driver", "with_gym_make_before_the_driver"])
+def test_traffic_defaults_survive_an_intersection_as_the_first_env_of_a_process(intersection_first: str) -> None:
+    """intersection-v0 writes its IDM parameters onto highway-env's traffic classes; every later episode of the
+    process must drive with highway-env's own defaults again, however that intersection was made."""
     import subprocess
     import sys
 
@@ -140,9 +128,8 @@ def test_traffic_defaults_survive_an_intersection_made_before_the_first_driver()
         "from highway_env.vehicle.behavior import IDMVehicle as I, LinearVehicle as L\n"
         "keys = ('DISTANCE_WANTED', 'COMFORT_ACC_MAX', 'COMFORT_ACC_MIN', 'TIME_WANTED')\n"
         "pristine = [getattr(c, k) for c in (I, L) for k in keys]\n"
-        "e = gym.make('intersection-v0'); e.reset(seed=0); e.close()\n"
-        "assert [getattr(c, k) for c in (I, L) for k in keys] != pristine\n"
-        "from sim import TrajectoryDriver\n"
+        + intersection_first +
+        "assert [getattr(c, k) for c in (I, L) for k in keys] != pristine, 'intersection-v0 no longer changes it'\n"
         "h = TrajectoryDriver('two-way-v0'); h.reset(seed=0); h.close()\n"
         "assert [getattr(c, k) for c in (I, L) for k in keys] == pristine, [getattr(I, k) for k in keys]\n"
     )
@@ -152,16 +139,12 @@ def test_traffic_defaults_survive_an_intersection_made_before_the_first_driver()
 
 def test_lane_gaps_find_the_racetrack_strip_and_nothing_else():
     """racetrack-v0's slant f -> g: lane centres 5.087 m apart at a width of 5 m leave 8.7 cm of non-road."""
-    import gymnasium as gym
 
     from planner._road import lane_gaps
 
     for env_id, expected in (("racetrack-v0", {(("f", "g", 0), ("f", "g", 1)), (("f", "g", 1), ("f", "g", 0))}),
                              ("highway-v0", set()), ("roundabout-v0", set()), ("exit-v0", set())):
-        env = gym.make(env_id)
-        env.reset(seed=0)
-        lanes = list(env.unwrapped.road.network.lanes_dict().items())
-        env.close()
+        lanes = list(road_network(env_id).lanes_dict().items())
         gap = lane_gaps(lanes)
         assert {(lanes[i][0], lanes[j][0]) for i, j in zip(*np.nonzero(gap), strict=True)} == expected, env_id
 
@@ -201,15 +184,10 @@ def test_a_path_across_the_strip_is_caught_between_samples():
     cross it; two samples inside lane 0 do not, nor does a crossing far beyond the slant's ends."""
     from types import SimpleNamespace
 
-    import gymnasium as gym
-
     from planner._road import lane_gaps
     from planner._search import _crosses_strips
 
-    env = gym.make("racetrack-v0")
-    env.reset(seed=0)
-    net = env.unwrapped.road.network
-    env.close()
+    net = road_network("racetrack-v0")
     lanes = [(("f", "g", k), net.get_lane(("f", "g", k))) for k in (0, 1)]
     ctx = SimpleNamespace(lanes=lanes, lane_gap=lane_gaps(lanes))
     lane0 = lanes[0][1]
