@@ -9,7 +9,9 @@ Each vehicle keeps its current speed and follows the centre line of its *target*
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
 own route (or ``RoadNetwork.next_lane`` without one). Its lateral offset from that lane decays
 exponentially with time constant ``tau_lateral`` (about the time highway-env's lateral controller takes),
-so a lane change already in progress is completed; its course follows the lane plus the heading of that
+so a lane change already in progress is completed; on a straight lane no faster than v sin(π/4)
+(:func:`saturated_offset`: highway-env's controller aims at most π/4 off the lane), so a car that crawls or
+backs up hardly moves sideways; its course follows the lane plus the heading of that
 lateral motion, and its body heading lags the course by the slip angle of highway-env's kinematic bicycle
 (:func:`body_heading`). Solid obstacles stand still.
 
@@ -153,6 +155,9 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         dec = np.exp(-times / tau_lateral)
         r_line = r0 * dec
         slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
+        speeds = np.gradient(dist, times) if k > 1 else np.full(k, v)
+        if bool(np.any(np.abs(r0) * dec > LATERAL_RATE * tau_lateral * np.maximum(speeds, 0.0))):
+            r_line, slope = saturated_offset(r0, times, speeds, tau_lateral)
         xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
         head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
         return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line
@@ -260,6 +265,59 @@ def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatA
 
 #: [rad] largest slip angle of highway-env's bicycle: atan(tan(MAX_STEERING_ANGLE = π/3) / 2)
 MAX_SLIP = math.atan(0.5 * math.tan(math.pi / 3.0))
+
+#: [-] largest lateral speed of a highway-env lane follower per unit of its speed: ``steering_control`` clips
+#: the heading it aims at to ±π/4 from the lane's, so a lane change cannot move sideways faster than v sin(π/4)
+LATERAL_RATE = math.sin(math.pi / 4.0)
+
+
+def saturated_offset(r0: float, times: FloatArray, speeds: FloatArray, tau_lateral: float
+                     ) -> tuple[FloatArray, FloatArray]:
+    """Lateral offset to a lane's centre (K,) and its slope along the lane, when the speed limits the decay.
+
+    The offset decays with time constant ``tau_lateral`` as in :func:`predict_vehicle`, but no faster than
+    :data:`LATERAL_RATE` times the speed: a car that crawls, stands or backs up (highway-env's IDM cars do,
+    down to ``MIN_SPEED``) does not move sideways into its target lane. At speed the limit is not reached and
+    the exponential decay is unchanged. Predicting the lane change of a car backing up in a jam at the usual
+    rate cleared the ego's lane 1 s early (highway-fast-v0, ``vehicles_density`` 3.0, seed 1128, unseen).
+
+    Parameters
+    ----------
+    r0 : float
+        Offset at ``times[0] = 0`` [m].
+    times : ndarray of shape (K,)
+        Times [s].
+    speeds : ndarray of shape (K,)
+        Speed along the lane at each time [m/s] (negative when backing up).
+    tau_lateral : float
+        Time constant of the unsaturated decay [s].
+
+    Returns
+    -------
+    r : ndarray of shape (K,)
+        Offsets [m].
+    slope : ndarray of shape (K,)
+        dr/ds, the tangent of the course against the lane.
+    """
+    cap = LATERAL_RATE * np.maximum(np.asarray(speeds, dtype=np.float64), 0.0)
+    r, rate = _saturated_decay(float(r0), np.asarray(times, dtype=np.float64), cap, float(tau_lateral))
+    return r, rate / np.maximum(speeds, 1e-3)
+
+
+@numba.njit(cache=True)
+def _saturated_decay(r0: float, times: FloatArray, cap: FloatArray, tau: float) -> tuple[FloatArray, FloatArray]:
+    """Offsets and lateral rates of :func:`saturated_offset`: each step decays exponentially, within ±cap·step."""
+    k = times.shape[0]
+    r = np.empty(k)
+    rate = np.empty(k)
+    r[0] = r0
+    for i in range(k):
+        rate[i] = -math.copysign(min(abs(r[i]) / tau, cap[i]), r[i])
+        if i + 1 < k:
+            step = times[i + 1] - times[i]
+            change = r[i] * (math.exp(-step / tau) - 1.0)
+            r[i + 1] = r[i] + max(min(change, cap[i] * step), -cap[i] * step)
+    return r, rate
 
 
 def steady_offset(kappa: FloatArray, speed: FloatArray, length: float) -> FloatArray:
@@ -517,7 +575,10 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env
     re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes; in curves
     (see :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length
-    a car gains riding inside a curve (up to 5 %).
+    a car gains riding inside a curve (up to 5 %); at speed, how fast a lane change moves sideways
+    (highway-env's controller covers about 60% of a 4 m move in 0.5 s, the 1 s decay 40%), and on curved lanes
+    and across lane ends the cap of that rate at low speed (:func:`saturated_offset` is applied on straight
+    lanes only).
 
     Parameters
     ----------

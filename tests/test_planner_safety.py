@@ -236,11 +236,12 @@ def test_a_crashed_car_is_predicted_to_slide_straight_on_as_highway_env_moves_it
     env.close()
 
 
-@pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317)])
+@pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317), (3.0, 1128)])
 def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
-    """The two closed-loop collisions of dense traffic on unseen seeds (see the test above): the ego stopped in
-    the queue and a car ahead of it, squeezed in, backed into it. With the reversal predicted the ego stops farther
-    back."""
+    """The closed-loop collisions of dense traffic on unseen seeds (see the tests above): the ego stopped in the
+    queue and a car ahead of it, squeezed in, backed into it (141, 317). With the reversal predicted the ego stops
+    farther back. In 1128 the car backed up while changing lanes, and the prediction moved it out of the ego's lane
+    at the usual rate, so the ego crept on into it."""
     from sim import EpisodeRunner
 
     runner = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), max_episode_s=14.0,
@@ -248,6 +249,50 @@ def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
     result = runner.run(seed)
     runner.close()
     assert not result.metrics["crashed"], result.metrics["crash"]
+
+
+@pytest.mark.parametrize("v0", [-1.2, 0.0, 0.5])
+def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_lets_it(monkeypatch, v0):
+    """highway-env's lane controller aims the heading at most π/4 off the lane's, so a car moves sideways at most at
+    v sin(π/4): one that crawls, stands or backs up in a jam hardly leaves its lane. The prediction decayed the
+    offset to the target lane with a 1 s time constant whatever the speed, and cleared the ego's lane 1 s early
+    (highway-fast-v0, vehicles_density 3.0, seed 1128, unseen: a car backing up while changing lanes). Reference:
+    highway-env's own simulation of the car (15 Hz)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from planner._prediction import IDM_DEFAULTS, LATERAL_RATE
+
+    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
+                            "DELTA"), IDM_DEFAULTS, strict=True):
+        monkeypatch.setattr(IDMVehicle, name, value)
+    env = gym.make("highway-fast-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    ego = env.unwrapped.vehicle
+    ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
+    lane = road.network.get_lane(("0", "1", 1))
+    car = IDMVehicle(road, lane.position(200.0, 0.0), 0.0, v0, target_speed=max(v0, 0.0) + 1.0)
+    car.enable_lane_change = False
+    car.target_lane_index = ("0", "1", 2)  # 4 m to the side
+    road.vehicles = [ego, car]
+    state = WorldState.from_env(env)
+    times = np.arange(0.0, 3.01, 0.1)
+    pred = predict_idm(state, times)
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    ys = [float(car.position[1])]
+    for _ in range(3 * freq):
+        car.act()
+        car.step(1.0 / freq)
+        ys.append(float(car.position[1]))
+    at = np.array([0.5, 1.0, 2.0, 3.0])
+    sim_y = np.interp(at, np.arange(len(ys)) / freq, ys)
+    pred_y = np.interp(at, times, pred.xy[0, :, 1])
+    np.testing.assert_allclose(pred_y, sim_y, atol=0.6)
+    v = np.maximum(pred.speed_t[0], 0.0)
+    reach = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(times))])  # forward travel [m]
+    assert np.all(np.abs(pred.xy[0, :, 1] - 4.0) <= LATERAL_RATE * reach + 0.1)
+    assert float(pred.xy[0, 10, 1]) - 4.0 < 1.0  # the 1 s exponential moved it 2.5 m in the first second
+    env.close()
 
 
 @pytest.mark.parametrize("seed", range(12))
