@@ -129,6 +129,9 @@ class SearchContext:
     lane_gap : ndarray of bool, shape (L, L)
         Pairs of ``lanes`` with a strip of non-road between them (:func:`planner._road.lane_gaps`): no edge may
         cross it.
+    contraflow : ndarray of bool, shape (L,)
+        Which ``lanes`` lie on top of a lane of the opposite direction (:func:`shared_opposite_lanes`): a plan
+        that enters one (to overtake) must leave it again within the horizon.
     """
 
     state: WorldState
@@ -147,6 +150,7 @@ class SearchContext:
     keep_route: bool = True
     closest_rule: bool = False
     lane_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    contraflow: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_], end_xy: FloatArray
@@ -235,13 +239,15 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                 float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])))
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
+    shared = shared_opposite_lanes(state.road.network)
+    contraflow = np.array([(str(li[0]), str(li[1]), int(li[2])) in shared for li, _ in lanes], dtype=bool)
     allow = None
     rss = None
     if config.rss:
         from highway_env.road.regulation import RegulatedRoad
 
         rss = replace(RSSParams.from_config(config),
-                      oncoming=not isinstance(state.road, RegulatedRoad) and _shared_opposite_lanes(state.road.network))
+                      oncoming=not isinstance(state.road, RegulatedRoad) and bool(shared))
     if rss is not None and prediction.n:
         allow = follower_deficits(state.ego, np.array([state.ego_length, state.ego_width]) / 2.0,
                                   prediction.xy[:, 0], prediction.heading[:, 0], prediction.speed,
@@ -250,7 +256,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
                         exempt_follower=exempt, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
-                        rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes))
+                        rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes), contraflow=contraflow)
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
                                  accel=config.junction_accel)
@@ -287,11 +293,11 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     return ctx
 
 
-_SHARED_CACHE: dict[int, tuple[object, bool]] = {}
+_SHARED_CACHE: dict[int, tuple[object, frozenset[tuple[str, str, int]]]] = {}
 
 
-def _shared_opposite_lanes(network: object) -> bool:
-    """Whether two straight lanes of the network lie on top of each other in opposite directions (two-way-v0).
+def shared_opposite_lanes(network: object) -> frozenset[tuple[str, str, int]]:
+    """Straight lanes of the network that lie on top of a lane of the opposite direction (two-way-v0's lane 0).
 
     Only there can an oncoming vehicle be in the ego's lane; elsewhere (a roundabout's far side, exits beside
     entries) the oncoming RSS check would only see false conflicts. Cached per network object.
@@ -301,22 +307,19 @@ def _shared_opposite_lanes(network: object) -> bool:
         return hit[1]
     from highway_env.road.lane import StraightLane
 
-    lanes = [lane for lane in network.lanes_list() if isinstance(lane, StraightLane)]  # type: ignore[attr-defined]
-    found = False
-    for i, a in enumerate(lanes):
-        for b in lanes[i + 1:]:
+    lanes = [(index, lane) for index, lane in network.lanes_dict().items()  # type: ignore[attr-defined]
+             if isinstance(lane, StraightLane)]
+    found: set[tuple[str, str, int]] = set()
+    for i, (ia, a) in enumerate(lanes):
+        for ib, b in lanes[i + 1:]:
             if float(np.dot(a.direction, b.direction)) < -0.99:
-                _, r = lane_local(a, b.position(0.5 * float(b.length), 0.0))
-                s_b, _ = lane_local(a, b.position(0.5 * float(b.length), 0.0))
+                s_b, r = lane_local(a, b.position(0.5 * float(b.length), 0.0))
                 if abs(float(r)) < 0.5 * float(a.width_at(0.0)) and 0.0 <= float(s_b) <= float(a.length):
-                    found = True
-                    break
-        if found:
-            break
+                    found.update({(str(ia[0]), str(ia[1]), int(ia[2])), (str(ib[0]), str(ib[1]), int(ib[2]))})
     if len(_SHARED_CACHE) > 64:
         _SHARED_CACHE.clear()
-    _SHARED_CACHE[id(network)] = (network, found)
-    return found
+    _SHARED_CACHE[id(network)] = (network, frozenset(found))
+    return _SHARED_CACHE[id(network)][1]
 
 
 def _curvy(path: ReferencePath, radius: float) -> bool:
@@ -784,6 +787,15 @@ class PrimitivePlanner:
                         k = max(nodes["k"][ci], 1)
                         leaves.append((nodes["cost"][ci] * horizon_k / k, ci))
         info.expansions = expansions
+        if ctx.contraflow.any():
+            # a lane shared with oncoming traffic is for overtaking only: a plan that enters it must be back out
+            # by the horizon. Overtakes begun on a 4 s look at oncoming traffic could not always be finished, and
+            # the ego, unable to cut back in behind the car it was passing, stopped in the oncoming lane nose to
+            # nose with an oncoming car that had stopped for it (two-way-v0: 10 of seeds 1000-1011, 16-19 s each).
+            # Once in it, a plan that gets out is preferred, and one that stays is still better than stopping
+            outside = [(c, i) for c, i in leaves if nodes["lane"][i] < 0 or not ctx.contraflow[nodes["lane"][i]]]
+            inside_now = root_lane >= 0 and bool(ctx.contraflow[root_lane])
+            leaves = outside if outside or not inside_now else leaves
         if not leaves:
             return None
         # a plan that is verified (collision-free, feasible, on the road) up to the horizon beats any

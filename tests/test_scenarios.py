@@ -202,3 +202,29 @@ def test_a_path_across_the_strip_is_caught_between_samples():
     assert got.tolist() == [False, True, False]
     for k in (0, 1):  # both ends of the crossing are on the road by the planner's own test
         assert lanes[k][1].on_lane(across[k]) or lanes[1 - k][1].on_lane(across[k])
+
+
+def test_lanes_shared_with_oncoming_traffic_are_two_way_lane_0_and_nothing_else():
+    """two-way-v0's overtaking lane lies on top of the oncoming lane; no other scenario has such lanes (the oncoming
+    RSS check and the overtaking rule apply only there)."""
+    from planner._search import shared_opposite_lanes
+
+    assert shared_opposite_lanes(road_network("two-way-v0")) == {("a", "b", 0), ("b", "a", 0)}
+    for env_id in ("highway-v0", "merge-v0", "roundabout-v0", "intersection-v0", "exit-v0", "u-turn-v0",
+                   "racetrack-v0", "lane-keeping-v0"):
+        assert shared_opposite_lanes(road_network(env_id)) == frozenset(), env_id
+
+
+def test_an_overtake_on_two_way_is_finished_or_not_begun():
+    """two-way-v0 seed 1003 (unseen): the ego began an overtake in the oncoming lane that it could not finish, could
+    not cut back in behind the car it was passing, and stopped in the oncoming lane, nose to nose with an oncoming
+    car that had stopped for it, for the rest of the episode (mean speed 6.7 m/s; 10 of seeds 1000-1011 alike). A
+    plan that enters the oncoming lane must now leave it within the horizon."""
+    from mplib import bundled_library
+
+    runner = EpisodeRunner("two-way-v0", "primitives", bundled_library())
+    try:
+        m = runner.run(1003).metrics
+    finally:
+        runner.close()
+    assert not m["crashed"] and not m["offroad"] and m["mean_speed_mps"] > 15.0, m["mean_speed_mps"]
