@@ -155,19 +155,13 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         dec = np.exp(-times / tau_lateral)
         r_line = r0 * dec
         slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
-        speeds = np.gradient(dist, times) if k > 1 else np.full(k, v)
-        if bool(np.any(np.abs(r0) * dec > LATERAL_RATE * tau_lateral * np.maximum(speeds, 0.0))):
-            r_line, slope = saturated_offset(r0, times, speeds, tau_lateral)
+        capped = saturated_offset(r0, 0.0, 0.0, times, _speeds(dist, times, v), tau_lateral)
+        if capped is not None:
+            r_line, slope = capped
         xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
         head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
         return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line
-    travel: FloatArray = dist
-    speed_cache: list[FloatArray] = []
-
-    def speed_at(sel: NDArray[np.bool_] | slice) -> FloatArray:
-        if not speed_cache:  # only needed on curved lanes
-            speed_cache.append(np.maximum(np.gradient(travel, times), 0.0) if k > 1 else np.full(k, v))
-        return speed_cache[0][sel]
+    speeds = _speeds(dist, times, v)
 
     r = np.zeros(k)
     dr_ds = np.zeros(k)
@@ -179,23 +173,34 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     remaining = np.ones(k, dtype=bool)
     kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
 
-    def settle(lane_: object, local_: FloatArray, t_: FloatArray, sel: NDArray[np.bool_] | None,
-               s_at: float = 0.0) -> tuple[FloatArray, ...]:
-        """Offset, slope along the lane and lane curvature at ``sel``, or (None) the point at arc length ``s_at``."""
+    def settle(lane_: object, local_: FloatArray, t_: FloatArray, v_: FloatArray) -> tuple[FloatArray, ...]:
+        """Offset, slope along the lane and lane curvature at arc lengths ``local_``, times ``t_``, speeds ``v_``."""
         curved = body and not isinstance(lane_, StraightLane)
         kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
-        r_ss: FloatArray | float = 0.0
-        if curved:  # the speeds are only needed on curved lanes
-            v_ = speed_at(sel) if sel is not None else np.array([float(np.interp(s_at, s, speed_at(slice(None))))])
-            r_ss = steady_offset(kap, v_, float(other.length))
+        r_ss: FloatArray | float = steady_offset(kap, v_, float(other.length)) if curved else 0.0
+        capped = saturated_offset(r_amp, r_ss, t_start, t_, v_, tau_lateral)
+        if capped is not None:
+            return capped[0], capped[1], kap
         dec = np.exp(-(t_ - t_start) / tau_lateral)
         return r_ss + (r_amp - r_ss) * dec, -(r_amp - r_ss) * dec / (tau_lateral * max(v, 1e-3)), kap
 
     for _ in range(16):
         local = s - offset
         on = remaining & (local <= lane.length)
-        if np.any(on):
-            r[on], dr_ds[on], kappa[on] = settle(lane, local[on], times[on], on)
+        n_on = int(np.count_nonzero(on))
+        leaves = bool(np.any(remaining & ~on))
+        # the samples on this lane and, if the vehicle goes on to another, the point where it leaves this one: the
+        # lateral offset decays along both in one go (its decay is capped step by step at low speed)
+        s_switch = offset + float(lane.length)
+        t_switch = float(np.interp(s_switch, s, times)) if leaves else 0.0
+        seg_local, seg_t, seg_v = local[on], times[on], speeds[on]
+        if leaves:
+            seg_local = np.append(seg_local, float(lane.length))
+            seg_t = np.append(seg_t, t_switch)
+            seg_v = np.append(seg_v, float(np.interp(s_switch, s, speeds)))
+        seg_r, seg_slope, seg_kap = settle(lane, seg_local, seg_t, seg_v)
+        if n_on:
+            r[on], dr_ds[on], kappa[on] = seg_r[:n_on], seg_slope[:n_on], seg_kap[:n_on]
             xy[on] = lane_position(lane, local[on], r[on])
             head[on] = lane_heading(lane, local[on]) + np.arctan(dr_ds[on])
             remaining &= ~on
@@ -215,9 +220,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         # from the predicted point, in the next lane's coordinates, with its lateral offset decaying from
         # there, as the vehicle's steering does. Restarting at the next lane's s = 0 made the prediction jump
         # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
-        s_switch = offset + float(lane.length)
-        t_switch = float(np.interp(s_switch, s, times))
-        r_switch = float(settle(lane, np.array([float(lane.length)]), np.array([t_switch]), None, s_switch)[0][0])
+        r_switch = float(seg_r[-1])
         end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
         index = nxt
         lane = network.get_lane(index)
@@ -271,52 +274,68 @@ MAX_SLIP = math.atan(0.5 * math.tan(math.pi / 3.0))
 LATERAL_RATE = math.sin(math.pi / 4.0)
 
 
-def saturated_offset(r0: float, times: FloatArray, speeds: FloatArray, tau_lateral: float
-                     ) -> tuple[FloatArray, FloatArray]:
-    """Lateral offset to a lane's centre (K,) and its slope along the lane, when the speed limits the decay.
+def _speeds(dist: FloatArray, times: FloatArray, v: float) -> FloatArray:
+    """Speed (K,) at each sample of a predicted distance profile, floored at 0 (the current speed for K = 1)."""
+    return np.maximum(np.gradient(dist, times), 0.0) if times.shape[0] > 1 else np.full(times.shape[0], v)
 
-    The offset decays with time constant ``tau_lateral`` as in :func:`predict_vehicle`, but no faster than
-    :data:`LATERAL_RATE` times the speed: a car that crawls, stands or backs up (highway-env's IDM cars do,
-    down to ``MIN_SPEED``) does not move sideways into its target lane. At speed the limit is not reached and
-    the exponential decay is unchanged. Predicting the lane change of a car backing up in a jam at the usual
-    rate cleared the ego's lane 1 s early (highway-fast-v0, ``vehicles_density`` 3.0, seed 1128, unseen).
+
+def saturated_offset(r_amp: float, r_ss: FloatArray | float, t_start: float, times: FloatArray,
+                     speeds: FloatArray, tau_lateral: float) -> tuple[FloatArray, FloatArray] | None:
+    """Lateral offset to a lane's centre and its slope along the lane when the speed limits its decay, or None.
+
+    :func:`predict_vehicle` lets the offset decay from ``r_amp`` at ``t_start`` towards ``r_ss`` with time constant
+    ``tau_lateral``. highway-env's lane controller aims the heading at most π/4 off the lane's, so no car moves
+    sideways faster than :data:`LATERAL_RATE` times its speed: one that crawls, stands or backs up (highway-env's
+    IDM cars do, down to ``MIN_SPEED``) hardly leaves its lane. Where the exponential would be faster than that at
+    some sample, this integrates the decay step by step within the cap; elsewhere (any car at speed) it returns
+    None and the exponential stands, bit for bit. Predicting the lane change of a car backing up in a jam at the
+    usual rate cleared the ego's lane 1 s early (highway-fast-v0, ``vehicles_density`` 3.0, seed 1128, unseen).
 
     Parameters
     ----------
-    r0 : float
-        Offset at ``times[0] = 0`` [m].
+    r_amp : float
+        Offset at ``t_start`` [m].
+    r_ss : float or ndarray of shape (K,)
+        Offset the decay settles at, per sample [m].
+    t_start : float
+        Start of the decay [s], at most ``times[0]``.
     times : ndarray of shape (K,)
-        Times [s].
+        Sample times [s], increasing.
     speeds : ndarray of shape (K,)
-        Speed along the lane at each time [m/s] (negative when backing up).
+        Speed along the lane at each sample [m/s] (negative when backing up; the cap uses max(v, 0)).
     tau_lateral : float
-        Time constant of the unsaturated decay [s].
+        Time constant of the decay [s].
 
     Returns
     -------
-    r : ndarray of shape (K,)
-        Offsets [m].
-    slope : ndarray of shape (K,)
-        dr/ds, the tangent of the course against the lane.
+    (r, slope) or None
+        Offsets (K,) [m] and dr/ds (K,), the tangent of the course against the lane.
     """
     cap = LATERAL_RATE * np.maximum(np.asarray(speeds, dtype=np.float64), 0.0)
-    r, rate = _saturated_decay(float(r0), np.asarray(times, dtype=np.float64), cap, float(tau_lateral))
+    target = np.broadcast_to(np.asarray(r_ss, dtype=np.float64), cap.shape)
+    dec = np.exp(-(times - t_start) / tau_lateral)
+    if not bool(np.any(np.abs(r_amp - target) * dec > tau_lateral * cap)):
+        return None
+    r, rate = _saturated_decay(float(r_amp), np.ascontiguousarray(target), float(t_start),
+                               np.asarray(times, dtype=np.float64), cap, float(tau_lateral))
     return r, rate / np.maximum(speeds, 1e-3)
 
 
 @numba.njit(cache=True)
-def _saturated_decay(r0: float, times: FloatArray, cap: FloatArray, tau: float) -> tuple[FloatArray, FloatArray]:
+def _saturated_decay(r0: float, target: FloatArray, t0: float, times: FloatArray, cap: FloatArray, tau: float
+                     ) -> tuple[FloatArray, FloatArray]:
     """Offsets and lateral rates of :func:`saturated_offset`: each step decays exponentially, within ±cap·step."""
     k = times.shape[0]
     r = np.empty(k)
     rate = np.empty(k)
-    r[0] = r0
+    prev_r, prev_t = r0, t0
     for i in range(k):
-        rate[i] = -math.copysign(min(abs(r[i]) / tau, cap[i]), r[i])
-        if i + 1 < k:
-            step = times[i + 1] - times[i]
-            change = r[i] * (math.exp(-step / tau) - 1.0)
-            r[i + 1] = r[i] + max(min(change, cap[i] * step), -cap[i] * step)
+        c = cap[i - 1] if i > 0 else cap[0]  # the speed at the start of the step
+        step = times[i] - prev_t
+        change = (prev_r - target[i]) * (math.exp(-step / tau) - 1.0)
+        r[i] = prev_r + max(min(change, c * step), -c * step)
+        rate[i] = -math.copysign(min(abs(r[i] - target[i]) / tau, cap[i]), r[i] - target[i])
+        prev_r, prev_t = r[i], times[i]
     return r, rate
 
 
