@@ -9,7 +9,7 @@ Each vehicle keeps its current speed and follows the centre line of its *target*
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
 own route (or ``RoadNetwork.next_lane`` without one). Its lateral offset from that lane decays
 exponentially with time constant ``tau_lateral`` (about the time highway-env's lateral controller takes),
-so a lane change already in progress is completed; on a straight lane no faster than v sin(π/4)
+so a lane change already in progress is completed, but no faster sideways than v sin(π/4)
 (:func:`saturated_offset`: highway-env's controller aims at most π/4 off the lane), so a car that crawls or
 backs up hardly moves sideways; its course follows the lane plus the heading of that
 lateral motion, and its body heading lags the course by the slip angle of highway-env's kinematic bicycle
@@ -595,9 +595,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes; in curves
     (see :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length
     a car gains riding inside a curve (up to 5 %); at speed, how fast a lane change moves sideways
-    (highway-env's controller covers about 60% of a 4 m move in 0.5 s, the 1 s decay 40%), and on curved lanes
-    and across lane ends the cap of that rate at low speed (:func:`saturated_offset` is applied on straight
-    lanes only).
+    (highway-env's controller covers about 60% of a 4 m move in 0.5 s, the 1 s decay 40%).
 
     Parameters
     ----------
