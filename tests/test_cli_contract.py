@@ -219,11 +219,13 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(delay, startup_s, log, tmp
     assert [p.name for p in tmp_path.iterdir() if p.name != "lib.json"] == []  # no temporary file left
 
 
-def test_ctrl_c_through_the_console_script(startup_s, log, tmp_path):
+def test_ctrl_c_through_the_console_script(startup_s, tmp_path):
     script = Path(sys.executable).with_name("mplib")
     if not script.exists():
         pytest.skip("no console script next to this interpreter")
-    proc = subprocess.Popen([str(script), "learn", str(log), "-o", str(tmp_path / "l.json"), "--quiet"],
+    # the bundled data (several seconds of learning): on a quiet machine the small test log was learned before the
+    # signal came, and the command exited 0
+    proc = subprocess.Popen([str(script), "learn", "-o", str(tmp_path / "l.json"), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(max(2.0 * startup_s, 0.2) + 0.3)
     proc.send_signal(signal.SIGINT)
