@@ -31,6 +31,11 @@ without this the ego kept executing 1 s plans that did not brake while closing o
 next lane taken (highway-fast-v0 seed 37). ``plan`` has no failure path: every branch returns an array
 of shape (n, 5).
 
+Oncoming lanes. A lane that lies on top of a lane of the opposite direction (two-way-v0's lane 0,
+:func:`shared_opposite_lanes`) is for overtaking only: a leaf may end in it only while the ego is already in it
+and no leaf gets it out. With a 4 s horizon and a 150 m perception range no pass of a 17 m/s car can be verified
+against oncoming traffic, so in practice the ego does not overtake there.
+
 Junctions. With an open junction gate (:mod:`planner._junction`) the gate's go profile on the path's
 centre line is checked with the same collision test; if it fails while the ego can still stop at the
 line, the gate is closed again (the gate accepts a small time gap, this check has the search's growing
