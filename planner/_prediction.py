@@ -152,12 +152,13 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     s = s0 + dist
     if type(lane) is StraightLane and bool(np.all(s <= lane.length)):
         # the common case, one straight lane over the whole horizon: the loop below, without its masks
-        dec = np.exp(-times / tau_lateral)
-        r_line = r0 * dec
-        slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
         capped = saturated_offset(r0, 0.0, 0.0, times, _speeds(dist, times, v), tau_lateral)
         if capped is not None:
             r_line, slope = capped
+        else:
+            dec = np.exp(-times / tau_lateral)
+            r_line = r0 * dec
+            slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
         xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
         head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
         return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line
