@@ -245,7 +245,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     shared = shared_opposite_lanes(state.road.network)
-    contraflow = np.array([(str(li[0]), str(li[1]), int(li[2])) in shared for li, _ in lanes], dtype=bool)
+    contraflow = np.array([li in shared for li, _ in lanes], dtype=bool)  # both keyed by RoadNetwork.lanes_dict
     allow = None
     rss = None
     if config.rss:
@@ -310,8 +310,6 @@ def shared_opposite_lanes(network: object) -> frozenset[tuple[str, str, int]]:
     hit = _SHARED_CACHE.get(id(network))
     if hit is not None and hit[0] is network:
         return hit[1]
-    from highway_env.road.lane import StraightLane
-
     lanes = [(index, lane) for index, lane in network.lanes_dict().items()  # type: ignore[attr-defined]
              if isinstance(lane, StraightLane)]
     found: set[tuple[str, str, int]] = set()
@@ -320,7 +318,7 @@ def shared_opposite_lanes(network: object) -> frozenset[tuple[str, str, int]]:
             if float(np.dot(a.direction, b.direction)) < -0.99:
                 s_b, r = lane_local(a, b.position(0.5 * float(b.length), 0.0))
                 if abs(float(r)) < 0.5 * float(a.width_at(0.0)) and 0.0 <= float(s_b) <= float(a.length):
-                    found.update({(str(ia[0]), str(ia[1]), int(ia[2])), (str(ib[0]), str(ib[1]), int(ib[2]))})
+                    found.update({ia, ib})
     if len(_SHARED_CACHE) > 64:
         _SHARED_CACHE.clear()
     _SHARED_CACHE[id(network)] = (network, frozenset(found))
