@@ -157,17 +157,13 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     assert np.all(speed[:-1][~(is_idm & ~crashed)] >= 0.0)
 
 
-def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch):
-    """highway-env's IDM vehicles do not stop at v = 0 (``Vehicle.MIN_SPEED`` = −40 m/s): one standing closer to its
-    leader than IDM's standstill gap (10 m, centre to centre) backs up. A car that had cut in at low speed backed into
-    the stopped ego at vehicles_density 2.5 (seed 141) and 3.0 (seed 317), found on seeds never used before; the
-    prediction held it at 0. Here a car stands 7 m behind a stopped one, and highway-env's own simulation (15 Hz)
-    is the reference."""
+def _highway_with_idm_defaults(monkeypatch):
+    """highway-fast-v0 with highway-env's own IDM values on the class (intersection-v0, built by other tests of this
+    process, overwrites them), the ego stopped far behind, and its lane 1; the caller fills ``road.vehicles``."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     from planner._prediction import IDM_DEFAULTS
 
-    # highway-env's own values (intersection-v0, built by other tests of this process, overwrites them on the class)
     for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
                             "DELTA"), IDM_DEFAULTS, strict=True):
         monkeypatch.setattr(IDMVehicle, name, value)
@@ -176,7 +172,32 @@ def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch)
     road = env.unwrapped.road
     ego = env.unwrapped.vehicle
     ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
-    lane = road.network.get_lane(("0", "1", 1))
+    return env, road, ego, road.network.get_lane(("0", "1", 1))
+
+
+def _simulate(env, vehicles, seconds: float, coordinate: int) -> tuple[np.ndarray, np.ndarray]:
+    """highway-env's own simulation of ``vehicles`` at the env's frequency; times and the last vehicle's position
+    ``coordinate`` (0: x, 1: y) at every frame."""
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    track = [float(vehicles[-1].position[coordinate])]
+    for _ in range(int(round(seconds * freq))):
+        for v in vehicles:
+            v.act()
+        for v in vehicles:
+            v.step(1.0 / freq)
+        track.append(float(vehicles[-1].position[coordinate]))
+    return np.arange(len(track)) / freq, np.array(track)
+
+
+def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch):
+    """highway-env's IDM vehicles do not stop at v = 0 (``Vehicle.MIN_SPEED`` = −40 m/s): one standing closer to its
+    leader than IDM's standstill gap (10 m, centre to centre) backs up. A car that had cut in at low speed backed into
+    the stopped ego at vehicles_density 2.5 (seed 141) and 3.0 (seed 317), found on seeds never used before; the
+    prediction held it at 0. Here a car stands 7 m behind a stopped one, and highway-env's own simulation (15 Hz)
+    is the reference."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env, road, ego, lane = _highway_with_idm_defaults(monkeypatch)
     front = IDMVehicle(road, lane.position(300.0, 0.0), 0.0, 0.0, target_speed=0.0)
     back = IDMVehicle(road, lane.position(293.0, 0.0), 0.0, 0.0, target_speed=20.0)
     for v in (front, back):
@@ -186,16 +207,9 @@ def test_idm_prediction_backs_up_a_squeezed_car_as_highway_env_does(monkeypatch)
     times = np.arange(0.0, 4.01, 0.1)
     pred = predict_idm(state, times)
     i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - 293.0) < 1e-6)
-    freq = int(env.unwrapped.config["simulation_frequency"])
-    xs = [float(back.position[0])]
-    for _ in range(4 * freq):
-        for v in (front, back):
-            v.act()
-        for v in (front, back):
-            v.step(1.0 / freq)
-        xs.append(float(back.position[0]))
+    t_sim, xs = _simulate(env, (front, back), 4.0, 0)
     at = np.array([1.0, 2.0, 3.0, 4.0])
-    sim_x = np.interp(at, np.arange(len(xs)) / freq, xs)
+    sim_x = np.interp(at, t_sim, xs)
     pred_x = np.interp(at, times, pred.xy[i, :, 0])
     assert 293.0 - sim_x[-1] > 3.0  # highway-env's car backs up 3.6 m, to about its standstill gap
     np.testing.assert_allclose(pred_x, sim_x, atol=0.6)
@@ -260,17 +274,9 @@ def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_let
     highway-env's own simulation of the car (15 Hz)."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    from planner._prediction import IDM_DEFAULTS, LATERAL_RATE
+    from planner._prediction import LATERAL_RATE
 
-    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
-                            "DELTA"), IDM_DEFAULTS, strict=True):
-        monkeypatch.setattr(IDMVehicle, name, value)
-    env = gym.make("highway-fast-v0")
-    env.reset(seed=0)
-    road = env.unwrapped.road
-    ego = env.unwrapped.vehicle
-    ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
-    lane = road.network.get_lane(("0", "1", 1))
+    env, road, ego, lane = _highway_with_idm_defaults(monkeypatch)
     car = IDMVehicle(road, lane.position(200.0, 0.0), 0.0, v0, target_speed=max(v0, 0.0) + 1.0)
     car.enable_lane_change = False
     car.target_lane_index = ("0", "1", 2)  # 4 m to the side
@@ -278,14 +284,9 @@ def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_let
     state = WorldState.from_env(env)
     times = np.arange(0.0, 3.01, 0.1)
     pred = predict_idm(state, times)
-    freq = int(env.unwrapped.config["simulation_frequency"])
-    ys = [float(car.position[1])]
-    for _ in range(3 * freq):
-        car.act()
-        car.step(1.0 / freq)
-        ys.append(float(car.position[1]))
+    t_sim, ys = _simulate(env, (car,), 3.0, 1)
     at = np.array([0.5, 1.0, 2.0, 3.0])
-    sim_y = np.interp(at, np.arange(len(ys)) / freq, ys)
+    sim_y = np.interp(at, t_sim, ys)
     pred_y = np.interp(at, times, pred.xy[0, :, 1])
     np.testing.assert_allclose(pred_y, sim_y, atol=0.6)
     v = np.maximum(pred.speed_t[0], 0.0)
