@@ -1,19 +1,25 @@
 """Prediction accuracy: the planner's IDM prediction of other road users against what highway-env then does.
 
 Drives seeded episodes with the primitive planner (``mplib.bundled_library()``, the scenario's preset) and,
-at every decision, predicts every other road user with :func:`planner._prediction.predict_idm` twice: with the
-model of highway-env's lane controller in curves (``body=True``, the planner's default: body heading behind
-the course by the bicycle's slip angle, lateral offset settling inside tight curves) and without it
-(``body=False``: mplib 0.4's centre-line course). Each prediction is compared with the same road user's
-state at later decisions (matched by object identity), at horizons of 0.4, 0.8 and 1.2 s.
+at every decision, predicts every other road user with :func:`planner._prediction.predict_idm` three ways:
 
-Reported per horizon, for road users turning (predicted |heading rate| ≥ 0.2 rad/s) and for the rest:
-sample count, |heading error| p50 / p95 [rad], |lateral error| p95 [m] (across the predicted heading) and
-|longitudinal error| p95 [m].
+- ``controller_model`` (the planner's default): highway-env's lane controller and kinematic bicycle integrated
+  frame by frame (lane changes, offsets, heading), body heading behind the course by the slip angle in curves;
+- ``exponential_lateral``: mplib 0.6.4's lateral model, the offset to the lane decaying with a 1 s time
+  constant (``tau_lateral=1.0``), otherwise the same;
+- ``centre_line`` (``body=False``): mplib 0.4's centre-line course in curves.
+
+Each prediction is compared with the same road user's state at later decisions (matched by object identity), at
+horizons of 0.4, 0.8 and 1.2 s.
+
+Reported per horizon, for road users turning (predicted |heading rate| ≥ 0.2 rad/s), changing lanes (0.5 m or
+more off the centre of their target lane at the decision) and the rest: sample count, |heading error| p50 / p95
+[rad], |lateral error| p95 [m] (across the predicted heading) and |longitudinal error| p95 [m].
 
 Usage::
 
     python benchmarks/bench_prediction.py --env intersection-v0 --seeds 0-11 --json
+    python benchmarks/bench_prediction.py --env highway-fast-v0 --seeds 0-11 --duration 30 --json
 """
 
 from __future__ import annotations
@@ -30,24 +36,29 @@ import numpy as np
 
 HORIZONS = (0.4, 0.8, 1.2)  # [s]
 TURNING = 0.2  # [rad/s] predicted heading rate above which a road user counts as turning
+CHANGING = 0.5  # [m] offset to the target lane's centre at the decision above which a road user changes lanes
+#: the compared models: predict_idm keyword arguments
+MODELS: dict[str, dict[str, Any]] = {"controller_model": {}, "exponential_lateral": {"tau_lateral": 1.0},
+                                     "centre_line": {"body": False}}
 
 
-def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[tuple[float, ...]]]:
+def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tuple[float, ...]]]:
     from mplib import bundled_library
     from mplib._conventions import wrap_angle
     from planner import PlannerConfig, PrimitivePlanner
     from planner._prediction import predict_idm
+    from planner._road import lane_local
     from sim import TrajectoryDriver
 
     cfg = PlannerConfig.for_env(env_id)
     planner = PrimitivePlanner(bundled_library(), cfg)
     driver = TrajectoryDriver(env_id)
-    rows: dict[bool, list[tuple[float, ...]]] = {True: [], False: []}
+    rows: dict[str, list[tuple[float, ...]]] = {name: [] for name in MODELS}
     try:
         for seed in seeds:
             driver.reset(seed=seed)
             planner.reset()
-            pending: list[tuple[float, dict[bool, dict[int, tuple[np.ndarray, np.ndarray]]]]] = []
+            pending: list[tuple[float, dict[str, dict[int, tuple[np.ndarray, np.ndarray, bool]]]]] = []
             while driver.time < duration - 1e-9:
                 state = driver.world_state()
                 road, ego = driver.unwrapped.road, driver.unwrapped.vehicle
@@ -57,8 +68,8 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[t
                 t = driver.time
                 for t0, preds in pending:  # score earlier predictions against where everyone is now
                     k = int(round((t - t0) / cfg.dt))
-                    for body, table in preds.items():
-                        for vid, (xy, h) in table.items():
+                    for model, table in preds.items():
+                        for vid, (xy, h, changing) in table.items():
                             if vid not in now or k >= h.shape[0]:
                                 continue
                             lo, hi = max(k - 2, 0), min(k + 2, h.shape[0] - 1)
@@ -66,13 +77,21 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[t
                             st = now[vid]
                             d = st[:2] - xy[k]
                             c, s = np.cos(h[k]), np.sin(h[k])
-                            rows[body].append((k * cfg.dt, rate, abs(float(wrap_angle(st[2] - h[k]))),
-                                               abs(float(-d[0] * s + d[1] * c)), abs(float(d[0] * c + d[1] * s))))
+                            rows[model].append((k * cfg.dt, rate, abs(float(wrap_angle(st[2] - h[k]))),
+                                                abs(float(-d[0] * s + d[1] * c)), abs(float(d[0] * c + d[1] * s)),
+                                                float(changing)))
                 times = np.arange(int(round(max(HORIZONS) / cfg.dt)) + 3) * cfg.dt
+                changing = []
+                for o in state.others:
+                    index = o.target_lane_index or o.lane_index
+                    off = 0.0 if index is None or o.static else float(
+                        lane_local(road.network.get_lane(index), o.state[:2])[1])
+                    changing.append(abs(off) >= CHANGING)
                 preds = {}
-                for body in (True, False):
-                    p = predict_idm(state, times, body=body)
-                    preds[body] = {int(i): (p.xy[j], p.heading[j]) for j, i in enumerate(ids) if i is not None}
+                for model, kwargs in MODELS.items():
+                    p = predict_idm(state, times, **kwargs)
+                    preds[model] = {int(i): (p.xy[j], p.heading[j], changing[j])
+                                    for j, i in enumerate(ids) if i is not None}
                 pending = [(t0, pr) for t0, pr in pending if t - t0 < max(HORIZONS) + 1e-6] + [(t, preds)]
                 res = driver.follow(planner.plan(state), cfg.replan_period_s)
                 if res.crashed or res.terminated or res.truncated:
@@ -83,10 +102,11 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[bool, list[t
 
 
 def _summary(rows: list[tuple[float, ...]]) -> dict[str, Any]:
-    a = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    a = np.array(rows, dtype=np.float64).reshape(-1, 6)
     out: dict[str, Any] = {}
+    turning, changing = a[:, 1] >= TURNING, a[:, 5] > 0.5
     for hz in HORIZONS:
-        for name, sel in (("turning", a[:, 1] >= TURNING), ("other", a[:, 1] < TURNING)):
+        for name, sel in (("turning", turning), ("changing_lanes", changing), ("other", ~turning & ~changing)):
             m = (np.abs(a[:, 0] - hz) < 1e-6) & sel
             if not np.any(m):
                 continue
@@ -114,13 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows = _errors(args.env, parse_seeds(args.seeds), args.duration)
     out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds,
-           "controller_model": _summary(rows[True]), "centre_line": _summary(rows[False]),
+           **{model: _summary(r) for model, r in rows.items()},
            "wall_s": round(time.perf_counter() - t0, 1),
            "machine": {"python": platform.python_version(), "processor": platform.machine()}}
     if args.json:
         print(json.dumps(out))
     else:
-        for model in ("controller_model", "centre_line"):
+        for model in MODELS:
             print(model)
             for key, val in out[model].items():
                 print(f"  {key}: {val}")

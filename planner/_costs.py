@@ -133,8 +133,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
                       margin_growth: float, dt: float, ttc_margin_s: float, headway_s: float,
                       stride: int = 2, pred_speed_t: FloatArray | None = None,
                       pred_crashed: BoolArray | None = None, rss: RSSParams | None = None,
-                      rss_allow: FloatArray | None = None, rows: NDArray[np.intp] | None = None
-                      ) -> tuple[BoolArray, FloatArray, FloatArray]:
+                      rss_allow: FloatArray | None = None, rows: NDArray[np.intp] | None = None,
+                      pred_frame: FloatArray | None = None) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Collision and time-to-collision margin of edges against predicted road users.
 
     Parameters
@@ -177,6 +177,11 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     rss_allow : ndarray of shape (N,), optional
         Per road user, the RSS deficit a follower may keep (:func:`follower_deficits`: the deficit it had at
         the decision); leaders get none.
+    pred_frame : ndarray of shape (N, K), optional
+        Direction of the lane each road user drives along [rad] (``Prediction.frame``): the frame of the RSS
+        check, in which the road user's box, turned by ``pred_heading − pred_frame``, is measured. Default: the
+        headings. A car changing lanes points up to 0.3 rad off its lane at speed (0.7 rad at 8 m/s); taken as
+        its lane, its heading swung its lane across the ego's behind it.
     rows : ndarray of int, optional
         Compute the terms of these edges only (``exempt`` then has one row per entry). The road-user pre-filter
         and the RSS pre-selection still see every edge, so each of these edges gets the result it gets when all
@@ -226,6 +231,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
             keep = np.flatnonzero(near)
             pred_xy, pred_heading = pred_xy[keep], pred_heading[keep]
             pred_speed, pred_half, exempt = pred_speed[keep], pred_half[keep], exempt[:, keep]
+            if pred_frame is not None:
+                pred_frame = pred_frame[keep]
             if pred_speed_t is not None:
                 pred_speed_t = pred_speed_t[keep]
             if pred_crashed is not None:
@@ -262,8 +269,10 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     speed_t = pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1)
     crashed = pred_crashed if pred_crashed is not None else np.zeros(n_other, dtype=bool)
     allow = rss_allow if rss_allow is not None else np.zeros(n_other)
+    frame = pred_frame if pred_frame is not None else pred_heading
     return _interaction_kernel(
-        c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(speed_t), c(crashed), c(allow),
+        c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(frame), c(speed_t), c(crashed),
+        c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
         margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s)
 
@@ -305,7 +314,7 @@ def warm_up_kernels() -> None:
     global _WARM
     if _WARM:
         return
-    from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
+    from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm, _lane_controller
     from planner._road import _project, nearest_lane, on_closest_lane, stays_on_closest
     from planner._rollout import _superpose_kinematic
 
@@ -324,6 +333,7 @@ def warm_up_kernels() -> None:
     _integrate_idm(np.zeros(n), 1.0, np.full((n, 2), n, dtype=np.intp), np.zeros((n, 2), dtype=bool),
                    np.ones((n, 2)), np.array([IDM_DEFAULTS]), np.ones(n), np.ones(n), np.ones(n, dtype=bool),
                    np.zeros(n, dtype=bool), 1, IDM_STEP)
+    _lane_controller(1.0, 0.0, np.zeros(2), 0.0, np.array([0.0, 0.1]), np.ones(2), 2.5, 0.1)
     traj = np.array([[[0.0, 0.0, 0.0, 0.0, 10.0], [0.1, 1.0, 0.0, 0.0, 10.0], [0.2, 2.0, 0.0, 0.0, 10.0]]])
     rss = RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0)
     interaction_terms(traj, np.ones((1, 3), dtype=bool), np.arange(3)[None, :], np.array([[[8.0, 0.0]] * 3]),
@@ -364,7 +374,8 @@ def _prefilter_kernel(traj: FloatArray, k_index: NDArray[np.intp], probe: NDArra
 
 @numba.njit(cache=True)
 def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.intp], ex: BoolArray, ex_a: FloatArray,
-                        pred_xy: FloatArray, pred_heading: FloatArray, speed_t: FloatArray, crashed: BoolArray,
+                        pred_xy: FloatArray, pred_heading: FloatArray, pred_frame: FloatArray, speed_t: FloatArray,
+                        crashed: BoolArray,
                         allow: FloatArray, use_allow: bool, pred_half: FloatArray, ego_half: FloatArray,
                         ego_reach: float, margin_long: float, margin_lat: float, margin_growth: float,
                         rss: FloatArray, oncoming: bool, dt: float, ttc_margin_s: float, headway_s: float
@@ -414,24 +425,30 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                     if not sep:
                         collides[b] = True
                 if use_rss and not collides[b] and dist2 <= rss_reach2:
-                    # in the road user's frame (its heading is its lane's; see planner._safety)
-                    lon = -(dx * cos2 + dy * sin2)  # ego centre ahead (> 0) or behind (< 0) the road user's
-                    lat_o = -(-dx * sin2 + dy * cos2)
-                    rel = ex_h - oh
+                    # in the frame of the road user's lane (see planner._safety), where its box, turned by
+                    # its heading against the lane, reaches ph_l_f along and ph_w_f across
+                    of = pred_frame[i, k]
+                    cos3, sin3 = math.cos(of), math.sin(of)
+                    turn = oh - of
+                    tc, ts = abs(math.cos(turn)), abs(math.sin(turn))
+                    ph_l_f, ph_w_f = ph_l * tc + ph_w * ts, ph_w * tc + ph_l * ts
+                    lon = -(dx * cos3 + dy * sin3)  # ego centre ahead (> 0) or behind (< 0) the road user's
+                    lat_o = -(-dx * sin3 + dy * cos3)
+                    rel = ex_h - of
                     cos_rel = math.cos(rel)
                     ac, asn = abs(cos_rel), abs(math.sin(rel))
                     lat_ext = w1 * ac + l1 * asn
-                    if abs(lat_o) < lat_ext + ph_w + margin_lat:
+                    if abs(lat_o) < lat_ext + ph_w_f + margin_lat:
                         if oncoming and cos_rel < -0.5 and lon > 0.0:  # both must stop before meeting
                             ext = l1 * ac + w1 * asn
-                            gap_o = lon - ext - ph_l
+                            gap_o = lon - ext - ph_l_f
                             need = rss_safe_distance_one(ev * ac, ex_a[b, t], 0.0, rss[0], rss[1], rss[6]) \
                                 + rss_safe_distance_one(v_o, 0.0, 0.0, rss[3], rss[4], 0.0)
                             if gap_o < need:
                                 collides[b] = True
                         if cos_rel > 0.5:
                             lon_ext = l1 * ac + w1 * asn
-                            gap = abs(lon) - lon_ext - ph_l
+                            gap = abs(lon) - lon_ext - ph_l_f
                             v_e = ev * cos_rel
                             if lon < 0.0:  # the road user ahead: the ego follows its plan, then brakes
                                 d_stop = stopping_distance_one(v_o, rss[2], crashed[i])
@@ -467,7 +484,7 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
 
 def follower_deficits(ego: FloatArray, ego_half: FloatArray, pred_xy0: FloatArray, pred_h0: FloatArray,
                       pred_v0: FloatArray, pred_half: FloatArray, exempt: BoolArray, *, margin_lat: float,
-                      rss: RSSParams) -> FloatArray:
+                      rss: RSSParams, pred_frame0: FloatArray | None = None) -> FloatArray:
     """RSS deficit ``d_min − gap`` [m] of each road user behind the ego at the decision (0 where safe).
 
     Parameters
@@ -486,6 +503,8 @@ def follower_deficits(ego: FloatArray, ego_half: FloatArray, pred_xy0: FloatArra
         Lateral margin [m].
     rss : RSSParams
         The RSS parameters.
+    pred_frame0 : ndarray of shape (N,), optional
+        Directions of their lanes now [rad] (see :func:`interaction_terms`); default ``pred_h0``.
 
     Returns
     -------
@@ -495,15 +514,19 @@ def follower_deficits(ego: FloatArray, ego_half: FloatArray, pred_xy0: FloatArra
     n = pred_xy0.shape[0]
     if n == 0:
         return np.zeros(0)
+    frame = pred_h0 if pred_frame0 is None else pred_frame0
     d = pred_xy0 - ego[None, :2]
-    co, so = np.cos(pred_h0), np.sin(pred_h0)
+    co, so = np.cos(frame), np.sin(frame)
     lon = -(d[:, 0] * co + d[:, 1] * so)
     lat = -(-d[:, 0] * so + d[:, 1] * co)
-    rel = float(ego[2]) - pred_h0
+    rel = float(ego[2]) - frame
     ac, asn = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    tc, ts = np.abs(np.cos(pred_h0 - frame)), np.abs(np.sin(pred_h0 - frame))
+    half_l = pred_half[:, 0] * tc + pred_half[:, 1] * ts
+    half_w = pred_half[:, 1] * tc + pred_half[:, 0] * ts
     behind_ego = (np.cos(rel) > 0.5) & (lon >= 0.0) & ~exempt
-    behind_ego &= np.abs(lat) < ego_half[1] * ac + ego_half[0] * asn + pred_half[:, 1] + margin_lat
-    gap = np.abs(lon) - (ego_half[0] * ac + ego_half[1] * asn) - pred_half[:, 0]
+    behind_ego &= np.abs(lat) < ego_half[1] * ac + ego_half[0] * asn + half_w + margin_lat
+    gap = np.abs(lon) - (ego_half[0] * ac + ego_half[1] * asn) - half_l
     v_e = float(ego[3]) * np.cos(rel)
     req = rss_safe_distance(pred_v0, np.zeros(n), stopping_distance(v_e, rss.ego_max_brake),
                             response_s=rss.follower_response_s, rear_brake=rss.follower_brake, min_gap=rss.min_gap)

@@ -186,7 +186,7 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
             o_h = np.full(t.shape, float(other.state[2]))
             stretch = 0.0
         else:
-            o_xy, o_h = predict_vehicle(network, other, t)
+            o_xy, o_h = predict_vehicle(network, other, t, dt_sim=state.dt_sim)
             stretch = v_o * gap_s
         # the search handles road users ahead in the ego's own lane and road (followers, leaders)
         if other.lane_index is not None and other.lane_index[:2] == state.ego_lane_index[:2]:

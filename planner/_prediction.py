@@ -7,13 +7,14 @@ the interaction-free model described below; both share :func:`predict_vehicle` f
 
 Each vehicle keeps its current speed and follows the centre line of its *target* lane
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
-own route (or ``RoadNetwork.next_lane`` without one). Its lateral offset from that lane decays
-exponentially with time constant ``tau_lateral`` (about the time highway-env's lateral controller takes),
-so a lane change already in progress is completed, but no faster sideways than v sin(π/4)
-(:func:`saturated_offset`: highway-env's controller aims at most π/4 off the lane), so a car that crawls or
-backs up hardly moves sideways; its course follows the lane plus the heading of that
-lateral motion, and its body heading lags the course by the slip angle of highway-env's kinematic bicycle
-(:func:`body_heading`). Solid obstacles stand still.
+own route (or ``RoadNetwork.next_lane`` without one). Its offset from that lane and its heading against
+it follow highway-env's own lane controller and kinematic bicycle, integrated frame by frame at the
+simulation's step (:func:`lane_controller`), so a lane change already in progress is completed where
+highway-env completes it, and a car that crawls or backs up hardly moves sideways. In a curve the car
+settles at :func:`steady_offset`, and its body heading lags the course by the slip angle of the bicycle
+(:func:`body_heading`). ``tau_lateral`` selects mplib 0.6.4's simpler model instead: the offset decays
+exponentially with that time constant, no faster than v sin(π/4) (:func:`saturated_offset`). Solid
+obstacles stand still.
 
 What it misses, deliberately (it is the cheap baseline of interaction-free prediction):
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, overload
 
 import numba
 import numpy as np
@@ -50,6 +52,9 @@ from planner._world import OtherVehicle, WorldState
 __all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle"]
 
 FloatArray = NDArray[np.float64]
+
+#: [s] highway-env's default simulation frame (``simulation_frequency`` 15 Hz), for callers without a snapshot
+DT_SIM = 1.0 / 15.0
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,9 @@ class Prediction:
         Predicted speeds over time [m/s] (None: ``speed`` at every time).
     crashed : ndarray of bool, shape (N,) or None
         Crashed road users.
+    frame : ndarray of shape (N, K) or None
+        Direction of the lane each road user drives along [rad]: its settled heading, without the turn of a lane
+        change (the frame of the RSS check, :func:`planner._costs.interaction_terms`); None: ``heading``.
     """
 
     times: FloatArray
@@ -85,6 +93,7 @@ class Prediction:
     lane_index: list[tuple[str, str, int] | None]
     speed_t: FloatArray | None = None
     crashed: NDArray[np.bool_] | None = None
+    frame: FloatArray | None = None
 
     @property
     def n(self) -> int:
@@ -98,12 +107,26 @@ class Prediction:
                           length=self.length[idx], width=self.width[idx],
                           lane_index=[self.lane_index[i] for i in idx],
                           speed_t=None if self.speed_t is None else self.speed_t[idx],
-                          crashed=None if self.crashed is None else self.crashed[idx])
+                          crashed=None if self.crashed is None else self.crashed[idx],
+                          frame=None if self.frame is None else self.frame[idx])
+
+
+@overload
+def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
+                    tau_lateral: float | None = ..., dist: FloatArray | None = ..., *, body: bool = ...,
+                    dt_sim: float = ..., with_frame: Literal[False] = ...) -> tuple[FloatArray, FloatArray]: ...
+
+
+@overload
+def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
+                    tau_lateral: float | None = ..., dist: FloatArray | None = ..., *, body: bool = ...,
+                    dt_sim: float = ..., with_frame: Literal[True]) -> tuple[FloatArray, FloatArray, FloatArray]: ...
 
 
 def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
-                    tau_lateral: float = 1.0, dist: FloatArray | None = None, *, body: bool = True
-                    ) -> tuple[FloatArray, FloatArray]:
+                    tau_lateral: float | None = None, dist: FloatArray | None = None, *, body: bool = True,
+                    dt_sim: float = DT_SIM, with_frame: bool = False
+                    ) -> tuple[FloatArray, FloatArray] | tuple[FloatArray, FloatArray, FloatArray]:
     """Lane-following constant-speed prediction of one road user.
 
     Parameters
@@ -114,8 +137,10 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         The road user.
     times : ndarray of shape (K,)
         Times from now [s], non-decreasing, starting at 0.
-    tau_lateral : float
-        Time constant of the decay of the lateral offset to the lane centre [s].
+    tau_lateral : float, optional
+        None (the default): the lateral offset to the lane and the heading against it follow highway-env's lane
+        controller and kinematic bicycle (:func:`lane_controller`), frame by frame. A float: mplib 0.6.4's model,
+        the offset decays exponentially with this time constant [s], capped at v sin(π/4) (for comparison).
     dist : ndarray of shape (K,), optional
         Distance travelled along the lanes at each time [m] (default ``v · times``: constant speed).
     body : bool
@@ -123,6 +148,11 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         the vehicle's box is turned by) rather than the course, and let the lateral offset settle at
         :func:`steady_offset` rather than at the centre line. False gives the centre-line course that
         highway-env's ``predict_trajectory_constant_speed`` uses for its yielding rules.
+    dt_sim : float
+        The simulation's frame [s] (``WorldState.dt_sim``): highway-env integrates its vehicles with Euler steps
+        of this length, and :func:`lane_controller` does the same.
+    with_frame : bool
+        Also return the direction of the lane it drives along (``Prediction.frame``).
 
     Returns
     -------
@@ -130,21 +160,32 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         Positions [m].
     heading : ndarray of shape (K,)
         Headings [rad].
+    frame : ndarray of shape (K,)
+        With ``with_frame``: the lane's direction at each sample [rad], behind it by the settled slip angle in a
+        curve (the heading without the turn of a lane change); the heading where no lane is followed.
     """
+    xy, head, frame = _predict_vehicle(network, other, times, tau_lateral, dist, body, dt_sim)
+    return (xy, head, frame) if with_frame else (xy, head)
+
+
+def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray, tau_lateral: float | None,
+                     dist: FloatArray | None, body: bool, dt_sim: float
+                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Positions, headings and lane directions of :func:`predict_vehicle`."""
     x, y, theta, v = (float(c) for c in other.state)
     k = times.shape[0]
     index = other.target_lane_index or other.lane_index
     if dist is None:
         dist = v * times
     if other.static or index is None or float(np.max(np.abs(dist))) <= 1e-6:
-        return np.tile([x, y], (k, 1)), np.full(k, theta)
+        return np.tile([x, y], (k, 1)), np.full(k, theta), np.full(k, theta)
     if other.crashed and body:
         # highway-env's crashed vehicles steer 0 (clip_actions): they slide straight on along their heading, not
         # along their lane. Two cars that crashed into each other inside intersection-v0 slid into the ego waiting
         # at its entry, while their lane-following prediction turned them into the exit lane beside it (seed 192)
         return (np.array([x, y]) + np.asarray(dist, dtype=np.float64)[:, None] * np.array([math.cos(theta),
                                                                                         math.sin(theta)]),
-                np.full(k, theta))
+                np.full(k, theta), np.full(k, theta))
     index = (index[0], index[1], int(index[2]))
     lane = network.get_lane(index)
     s0_arr, r0_arr = lane_local(lane, np.array([x, y]))
@@ -152,38 +193,40 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     s = s0 + dist
     if type(lane) is StraightLane and bool(np.all(s <= lane.length)):
         # the common case, one straight lane over the whole horizon: the loop below, without its masks
-        capped = saturated_offset(r0, 0.0, 0.0, times, _speeds(dist, times, v), tau_lateral)
-        if capped is not None:
-            r_line, slope = capped
-        else:
-            dec = np.exp(-times / tau_lateral)
-            r_line = r0 * dec
-            slope = -r0 * dec / (tau_lateral * max(v, 1e-3))
-        xy_line = lane.start + s[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
-        head_line = np.full(k, float(lane.heading)) + np.arctan(slope)
-        return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line
+        psi0 = float(wrap_angle(theta - float(lane.heading)))
+        r_line, slope, psi, lag = _lateral(r0, psi0, np.zeros(k), 0.0, times, _speeds(dist, times, v),
+                                           float(other.length), tau_lateral, dt_sim)
+        xy_line = lane.start + (s - lag)[:, None] * lane.direction + r_line[:, None] * lane.direction_lateral
+        frame_line = np.full(k, float(lane.heading))
+        head_line = frame_line + (psi if body else np.arctan(slope))
+        return xy_line + np.exp(-times / 1.0)[:, None] * (np.array([x, y]) - xy_line[0]), head_line, frame_line
     speeds = _speeds(dist, times, v)
 
     r = np.zeros(k)
     dr_ds = np.zeros(k)
     xy = np.empty((k, 2))
     head = np.empty(k)
+    frame = np.empty(k)
     route = list(other.route) if other.route else None
     offset = 0.0  # arc length where the current lane starts, in the prediction's s
-    r_amp, t_start = r0, 0.0  # the lateral offset decays from r_amp at t_start on the current lane
+    # the lateral motion starts from offset r_amp and heading psi_amp against the current lane at t_start
+    r_amp, t_start = r0, 0.0
+    psi_amp = float(wrap_angle(theta - float(lane_heading(lane, np.array([s0]))[0])))
+    if body and not isinstance(lane, StraightLane):  # in a curve the body settles behind the course by the slip
+        psi_amp += float(np.clip(_slip(_lane_curvature(lane, np.array([s0])), float(other.length)),
+                                 -MAX_SLIP, MAX_SLIP)[0])
     remaining = np.ones(k, dtype=bool)
     kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
 
     def settle(lane_: object, local_: FloatArray, t_: FloatArray, v_: FloatArray) -> tuple[FloatArray, ...]:
-        """Offset, slope along the lane and lane curvature at arc lengths ``local_``, times ``t_``, speeds ``v_``."""
+        """Offset, slope, heading against the settled one, arc length lost and curvature along a lane.
+
+        At arc lengths ``local_``, times ``t_`` and speeds ``v_``; see :func:`lane_controller`.
+        """
         curved = body and not isinstance(lane_, StraightLane)
         kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
-        r_ss: FloatArray | float = steady_offset(kap, v_, float(other.length)) if curved else 0.0
-        capped = saturated_offset(r_amp, r_ss, t_start, t_, v_, tau_lateral)
-        if capped is not None:
-            return capped[0], capped[1], kap
-        dec = np.exp(-(t_ - t_start) / tau_lateral)
-        return r_ss + (r_amp - r_ss) * dec, -(r_amp - r_ss) * dec / (tau_lateral * max(v, 1e-3)), kap
+        r_ss = steady_offset(kap, v_, float(other.length)) if curved else np.zeros(local_.shape)
+        return (*_lateral(r_amp, psi_amp, r_ss, t_start, t_, v_, float(other.length), tau_lateral, dt_sim), kap)
 
     for _ in range(16):
         local = s - offset
@@ -199,11 +242,12 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
             seg_local = np.append(seg_local, float(lane.length))
             seg_t = np.append(seg_t, t_switch)
             seg_v = np.append(seg_v, float(np.interp(s_switch, s, speeds)))
-        seg_r, seg_slope, seg_kap = settle(lane, seg_local, seg_t, seg_v)
+        seg_r, seg_slope, seg_psi, seg_lag, seg_kap = settle(lane, seg_local, seg_t, seg_v)
         if n_on:
             r[on], dr_ds[on], kappa[on] = seg_r[:n_on], seg_slope[:n_on], seg_kap[:n_on]
-            xy[on] = lane_position(lane, local[on], r[on])
-            head[on] = lane_heading(lane, local[on]) + np.arctan(dr_ds[on])
+            xy[on] = lane_position(lane, local[on] - seg_lag[:n_on], r[on])
+            frame[on] = lane_heading(lane, local[on])
+            head[on] = frame[on] + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
             remaining &= ~on
         if not np.any(remaining):
             break
@@ -215,6 +259,7 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
             dist = local - lane.length
             xy[remaining] = end + dist[:, None] * np.array([np.cos(h), np.sin(h)])
             head[remaining] = h
+            frame[remaining] = h
             remaining[:] = False
             break
         # the next lane need not start where this one ends (a roundabout entry ends inside the ring): go on
@@ -222,23 +267,31 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         # there, as the vehicle's steering does. Restarting at the next lane's s = 0 made the prediction jump
         # by metres, over the place where the ego was (roundabout-v0 seeds 12, 17, 27)
         r_switch = float(seg_r[-1])
-        end = lane_position(lane, np.array([float(lane.length)]), np.array([r_switch]))[0]
+        # where it is when its distance travelled reaches the lane's end (the arc length it lost moving sideways
+        # carries over into the next lane's coordinates through ``offset``)
+        end = lane_position(lane, np.array([float(lane.length) - float(seg_lag[-1])]), np.array([r_switch]))[0]
+        heading_end = float(lane_heading(lane, np.array([float(lane.length)]))[0])
         index = nxt
         lane = network.get_lane(index)
         s_new_arr, r_new_arr = lane_local(lane, end)
         offset = s_switch - float(s_new_arr)
         r_amp, t_start = float(r_new_arr), t_switch
+        # the heading carries over; only the lane it is measured against changes (by 0 where lanes join smoothly)
+        turn = heading_end - float(lane_heading(lane, np.atleast_1d(s_new_arr))[0])
+        psi_amp = float(seg_psi[-1]) + float(wrap_angle(turn))
     if np.any(remaining):  # more lanes than the loop allows within the horizon: hold the last pose
         last = np.flatnonzero(~remaining)
         j = int(last[-1]) if last.size else 0
         xy[remaining] = xy[j] if last.size else (x, y)
         head[remaining] = head[j] if last.size else theta
+        frame[remaining] = frame[j] if last.size else theta
     # continuity with the measured pose at t = 0 (lane approximation error fades over 1 s)
     fade = np.exp(-times / 1.0)[:, None]
     xy = xy + fade * (np.array([x, y]) - xy[0])
     if body and np.any(kappa):
         head = body_heading(head, kappa, float(other.length))
-    return xy, head
+        frame = body_heading(frame, kappa, float(other.length))
+    return xy, head, frame
 
 
 def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatArray:
@@ -280,15 +333,119 @@ def _speeds(dist: FloatArray, times: FloatArray, v: float) -> FloatArray:
     return np.maximum(np.gradient(dist, times), 0.0) if times.shape[0] > 1 else np.full(times.shape[0], v)
 
 
+def _lateral(r_amp: float, psi_amp: float, r_ss: FloatArray, t_start: float, times: FloatArray, speeds: FloatArray,
+             length: float, tau_lateral: float | None, dt_sim: float
+             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Offsets, slopes dr/ds, headings against the settled one and arc length lost (each (K,)).
+
+    :func:`predict_vehicle`'s lateral model: :func:`lane_controller` for ``tau_lateral`` None, else the exponential
+    decay of mplib 0.6.4 (which loses none).
+    """
+    if tau_lateral is None:
+        return lane_controller(r_amp, psi_amp, r_ss, t_start, times, speeds, length, dt_sim)
+    capped = saturated_offset(r_amp, r_ss, t_start, times, speeds, tau_lateral)
+    if capped is not None:
+        r, slope = capped
+    else:
+        dec = np.exp(-(times - t_start) / tau_lateral)
+        r = r_ss + (r_amp - r_ss) * dec
+        slope = -(r_amp - r_ss) * dec / (tau_lateral * max(float(speeds[0]) if speeds.size else 0.0, 1e-3))
+    return r, slope, np.arctan(slope), np.zeros(times.shape[0])
+
+
+def lane_controller(r0: float, psi0: float, r_ss: FloatArray, t0: float, times: FloatArray, speeds: FloatArray,
+                    length: float, dt_sim: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Lateral motion of a highway-env lane follower: its controller and kinematic bicycle, frame by frame.
+
+    ``ControlledVehicle.steering_control`` aims the heading ``asin(−r / (TAU_LATERAL v))`` (at most π/4) off the
+    lane's and turns towards it at ``1 / TAU_HEADING``, through the slip angle β of the bicycle, which moves along
+    ``heading + β`` (β within :data:`MAX_SLIP`). On a straight lane the state is (r, ψ) alone, so this integrates
+    it exactly as highway-env does, with Euler steps of ``dt_sim`` from ``t0`` (within 1e-9 m of highway-env's own
+    simulation at its 15 and 5 Hz). A lane change at 25 m/s is 90% done in 1 s; the exponential decay of mplib 0.6.4
+    (1 s time constant) lagged it by up to 0.9 m. A car at a crawl turns its wheels fully but hardly moves; one that
+    backs up (``speeds`` < 0) is held sideways. In a curve the same dynamics act on the offset to the settled one,
+    ``r_ss`` (:func:`steady_offset`), and ψ is the heading against the settled one.
+
+    Parameters
+    ----------
+    r0, psi0 : float
+        Offset to the lane's centre [m] and heading against the lane's [rad] at ``t0``.
+    r_ss : ndarray of shape (K,)
+        Settled offset at each sample [m] (0 on a straight lane).
+    t0 : float
+        Start time [s], at most ``times[0]``.
+    times, speeds : ndarray of shape (K,)
+        Sample times [s] (non-decreasing) and speeds [m/s] along the lane.
+    length : float
+        Vehicle length [m] (the bicycle's wheelbase).
+    dt_sim : float
+        Simulation frame [s].
+
+    Returns
+    -------
+    r, slope, psi, lag : ndarray of shape (K,)
+        Offsets [m], tangent of the course against the lane, heading against the settled one [rad], and the arc
+        length along the lane that the car has not covered because it drove at an angle to it, ∫ v (1 − cos) dt
+        [m] (0.4 m in a lane change at 25 m/s; most of the distance in one at a crawl).
+    """
+    return _lane_controller(float(r0), float(psi0), np.ascontiguousarray(r_ss, dtype=np.float64), float(t0),
+                            np.ascontiguousarray(times, dtype=np.float64),
+                            np.ascontiguousarray(speeds, dtype=np.float64), 0.5 * float(length), float(dt_sim))
+
+
+@numba.njit(cache=True)
+def _controller_rates(e: float, psi: float, v: float, half: float) -> tuple[float, float, float]:
+    """dr/dt, dψ/dt and the course against the lane of highway-env's controller at offset error ``e``."""
+    ve = max(v, 1e-3)
+    aim = math.asin(max(min(-e / (_TAU_LATERAL * ve), 1.0), -1.0))
+    aim = max(min(aim, 0.25 * math.pi), -0.25 * math.pi)
+    err = aim - psi
+    err = (err + math.pi) % (2.0 * math.pi) - math.pi
+    beta = math.asin(max(min(half / ve * err / _TAU_HEADING, 1.0), -1.0))
+    beta = max(min(beta, MAX_SLIP), -MAX_SLIP)
+    course = psi + beta
+    return v * math.sin(course), v * math.sin(beta) / half, course
+
+
+@numba.njit(cache=True)
+def _lane_controller(r0: float, psi0: float, target: FloatArray, t0: float, times: FloatArray, speeds: FloatArray,
+                     half: float, frame: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Kernel of :func:`lane_controller`: Euler frames from ``t0``; a sample between frames is on the frame's line."""
+    k = times.shape[0]
+    r = np.empty(k)
+    slope = np.empty(k)
+    psi_out = np.empty(k)
+    lag_out = np.empty(k)
+    rr, psi, tf, lag = r0, psi0, t0, 0.0
+    for i in range(k):
+        while tf + frame <= times[i] + 1e-9:
+            v = max(np.interp(tf, times, speeds), 0.0)
+            dr, dpsi, course = _controller_rates(rr - target[i], psi, v, half)
+            rr += dr * frame
+            psi += dpsi * frame
+            lag += v * (1.0 - math.cos(course)) * frame
+            tf += frame
+        v = max(np.interp(tf, times, speeds), 0.0)
+        dr, dpsi, course = _controller_rates(rr - target[i], psi, v, half)
+        part = max(times[i] - tf, 0.0)
+        r[i] = rr + dr * part
+        psi_out[i] = psi + dpsi * part
+        lag_out[i] = lag + v * (1.0 - math.cos(course)) * part
+        slope[i] = math.tan(max(min(course, 1.4), -1.4))
+    return r, slope, psi_out, lag_out
+
+
 def saturated_offset(r_amp: float, r_ss: FloatArray | float, t_start: float, times: FloatArray,
                      speeds: FloatArray, tau_lateral: float) -> tuple[FloatArray, FloatArray] | None:
     """Lateral offset to a lane's centre and its slope along the lane when the speed limits its decay, or None.
 
-    :func:`predict_vehicle` lets the offset decay from ``r_amp`` at ``t_start`` towards ``r_ss`` with time constant
-    ``tau_lateral``. highway-env's lane controller aims the heading at most π/4 off the lane's, so no car moves
-    sideways faster than :data:`LATERAL_RATE` times its speed: one that crawls, stands or backs up (highway-env's
-    IDM cars do, down to ``MIN_SPEED``) hardly leaves its lane. Where the exponential would be faster than that at
-    some sample, this integrates the decay step by step within the cap; elsewhere (any car at speed) it returns
+    mplib 0.6.4's lateral model (:func:`predict_vehicle` with a ``tau_lateral``; the default is
+    :func:`lane_controller`) lets the offset decay from ``r_amp`` at ``t_start`` towards ``r_ss`` with time
+    constant ``tau_lateral``. highway-env's lane controller aims the heading at most π/4 off the lane's, so the cap
+    is :data:`LATERAL_RATE` times the speed (the bicycle's slip angle can add to that at a crawl): a car that
+    crawls, stands or backs up (highway-env's IDM cars do, down to ``MIN_SPEED``) hardly leaves its lane. Where
+    the exponential would be faster than that at some sample, this integrates the decay step by step within the
+    cap; elsewhere (any car at speed) it returns
     None and the exponential stands, bit for bit. Predicting the lane change of a car backing up in a jam at the
     usual rate cleared the ego's lane 1 s early (highway-fast-v0, ``vehicles_density`` 3.0, seed 1128, unseen).
 
@@ -379,7 +536,7 @@ def _in_range(state: WorldState, max_range: float | None) -> list[OtherVehicle]:
 
 
 def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: float | None = None,
-                           tau_lateral: float = 1.0, body: bool = True) -> Prediction:
+                           tau_lateral: float | None = None, body: bool = True) -> Prediction:
     """Predict every other road user of a snapshot.
 
     Parameters
@@ -390,8 +547,8 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
         Times from now [s], starting at 0.
     max_range : float, optional
         Ignore road users farther than this from the ego [m].
-    tau_lateral : float
-        See :func:`predict_vehicle` [s].
+    tau_lateral : float, optional
+        See :func:`predict_vehicle` (None: highway-env's lane controller, at the snapshot's ``dt_sim``).
     body : bool
         See :func:`predict_vehicle` (False: mplib 0.4's centre-line course, for comparison).
 
@@ -406,15 +563,16 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
     n, k = len(kept), times.shape[0]
     xy = np.empty((n, k, 2))
     heading = np.empty((n, k))
+    frame = np.empty((n, k))
     for i, o in enumerate(kept):
-        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, body=body)
+        xy[i], heading[i], frame[i] = _predict_vehicle(network, o, times, tau_lateral, None, body, state.dt_sim)
     return Prediction(
         times=times, xy=xy, heading=heading,
         speed=np.array([o.state[3] for o in kept], dtype=np.float64),
         length=np.array([o.length for o in kept], dtype=np.float64),
         width=np.array([o.width for o in kept], dtype=np.float64),
         lane_index=[o.lane_index for o in kept],
-        crashed=np.array([o.crashed for o in kept], dtype=bool),
+        crashed=np.array([o.crashed for o in kept], dtype=bool), frame=frame,
     )
 
 
@@ -577,7 +735,7 @@ def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, he
 
 
 def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None = None,
-                tau_lateral: float = 1.0, body: bool = True) -> Prediction:
+                tau_lateral: float | None = None, body: bool = True) -> Prediction:
     """Interaction-aware prediction: every IDM road user follows its lane with highway-env's IDM.
 
     Each IDM vehicle (``OtherVehicle.idm`` set) integrates highway-env's ``IDMVehicle.acceleration`` along
@@ -595,8 +753,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env
     re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes; in curves
     (see :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length
-    a car gains riding inside a curve (up to 5 %); at speed, how fast a lane change moves sideways
-    (highway-env's controller covers about 60% of a 4 m move in 0.5 s, the 1 s decay 40%).
+    a car gains riding inside a curve (up to 5 %).
 
     Parameters
     ----------
@@ -606,8 +763,8 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         Times from now [s], starting at 0, uniform step.
     max_range : float, optional
         Ignore road users farther than this from the ego [m].
-    tau_lateral : float
-        See :func:`predict_vehicle` [s].
+    tau_lateral : float, optional
+        See :func:`predict_vehicle` (None: highway-env's lane controller, at the snapshot's ``dt_sim``).
     body : bool
         See :func:`predict_vehicle` (False: mplib 0.4's centre-line course, for comparison).
 
@@ -639,7 +796,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         xy_cs = np.empty((n, k, 2))
         h_cs = np.empty((n, k))
         for i, o in enumerate(kept):
-            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False)
+            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False, dt_sim=state.dt_sim)
         target = np.where(_yielders(state, kept, xy_cs, h_cs, times) & is_idm, 0.0, target)
     lead_a, off_a = _leaders(state, kept, use_target=False)
     lead_b, off_b = _leaders(state, kept, use_target=True)
@@ -660,11 +817,12 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     speed = speed_g[:n, j] * (1.0 - w) + speed_g[:n, j + 1] * w
     xy = np.empty((n, k, 2))
     heading = np.empty((n, k))
+    frame = np.empty((n, k))
     for i, o in enumerate(kept):
-        xy[i], heading[i] = predict_vehicle(network, o, times, tau_lateral, dist=dist[i], body=body)
+        xy[i], heading[i], frame[i] = _predict_vehicle(network, o, times, tau_lateral, dist[i], body, state.dt_sim)
     return Prediction(
         times=times, xy=xy, heading=heading, speed=v0,
         length=np.array([o.length for o in kept], dtype=np.float64),
         width=np.array([o.width for o in kept], dtype=np.float64),
-        lane_index=[o.lane_index for o in kept], speed_t=speed, crashed=crashed,
+        lane_index=[o.lane_index for o in kept], speed_t=speed, crashed=crashed, frame=frame,
     )

@@ -257,7 +257,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         allow = follower_deficits(state.ego, np.array([state.ego_length, state.ego_width]) / 2.0,
                                   prediction.xy[:, 0], prediction.heading[:, 0], prediction.speed,
                                   np.column_stack([prediction.length, prediction.width]) / 2.0, exempt,
-                                  margin_lat=config.margin_lat, rss=rss)
+                                  margin_lat=config.margin_lat, rss=rss,
+                                  pred_frame0=None if prediction.frame is None else prediction.frame[:, 0])
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
                         exempt_follower=exempt, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
@@ -372,7 +373,7 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
         np.array([ctx.state.ego_length, ctx.state.ego_width]) / 2.0, _exempt_pairs(ctx, plan[None]),
         margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth, dt=cfg.dt,
         ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
-        pred_crashed=pred.crashed, rss=ctx.rss, rss_allow=ctx.rss_allow)
+        pred_crashed=pred.crashed, rss=ctx.rss, rss_allow=ctx.rss_allow, pred_frame=pred.frame)
     return bool(collides[0])
 
 
@@ -1000,7 +1001,7 @@ class PrimitivePlanner:
                                                                       ctx.state.ego_width]) / 2.0,
             exempt, margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth,
             dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
-            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow, rows=live)
+            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow, rows=live, pred_frame=pred.frame)
         keep[live[collides]] = False
         if not np.any(keep):
             return []

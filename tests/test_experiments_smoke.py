@@ -174,7 +174,7 @@ def test_bench_prediction_scores_the_controller_model_against_the_centre_line() 
     centre-line course (the comparison the README quotes over 12 seeds)."""
     bench_pred = _load("benchmarks/bench_prediction.py", "_smoke_bench_prediction")
     rows = bench_pred._errors("intersection-v0", [0], 13.0)
-    model, centre = bench_pred._summary(rows[True]), bench_pred._summary(rows[False])
+    model, centre = bench_pred._summary(rows["controller_model"]), bench_pred._summary(rows["centre_line"])
     assert set(model) == set(centre) and "other@0.4s" in model
     for key in ("turning@0.4s", "turning@0.8s"):
         assert model[key]["n"] >= 5

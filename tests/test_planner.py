@@ -271,17 +271,15 @@ def test_straight_lane_prediction_fast_path_matches_the_general_one_bit_for_bit(
         np.testing.assert_array_equal(fast[1], slow[1])
         checked += x + dist[-1] <= net.get_lane(("0", "1", lane_id)).length
     assert checked > 10  # most stay on the lane: the shortcut was taken
-    from planner._prediction import LATERAL_RATE
-
-    for v, r in ((0.3, 2.0), (1.0, -3.5), (0.05, 0.4)):  # slow cars whose sideways motion the speed caps
+    for v, r in ((0.3, 2.0), (1.0, -3.5), (0.05, 0.4)):  # slow cars, whose sideways motion their speed bounds
         other = OtherVehicle(state=np.array([100.0, 4.0 + r, 0.0, v]), length=5.0, width=2.0,
                              lane_index=("0", "1", 1), target_lane_index=("0", "1", 1), route=None)
         fast = predict_vehicle(net, other, times)
         slow = predict_vehicle(generic, other, times)
         np.testing.assert_array_equal(fast[0], slow[0])
         np.testing.assert_array_equal(fast[1], slow[1])
-        moved = abs(float(fast[0][10, 1]) - 4.0 - r)  # in the first second: at most v sin(π/4), not 63% of r
-        assert moved <= LATERAL_RATE * v * 1.0 + 1e-9 < abs(r) * (1.0 - math.exp(-1.0))
+        moved = abs(float(fast[0][10, 1]) - 4.0 - r)  # in the first second: less than its 1 s of travel
+        assert moved <= v * 1.0 + 1e-9 < abs(r) * (1.0 - math.exp(-1.0))
     env.close()
 
 

@@ -175,17 +175,18 @@ def _highway_with_idm_defaults(monkeypatch):
     return env, road, ego, road.network.get_lane(("0", "1", 1))
 
 
-def _simulate(env, vehicles, seconds: float, coordinate: int) -> tuple[np.ndarray, np.ndarray]:
+def _simulate(env, vehicles, seconds: float, coordinate: int | None) -> tuple[np.ndarray, np.ndarray]:
     """highway-env's own simulation of ``vehicles`` at the env's frequency; times and the last vehicle's position
-    ``coordinate`` (0: x, 1: y) at every frame."""
+    ``coordinate`` (0: x, 1: y, None: both, shape (F, 2)) at every frame."""
     freq = int(env.unwrapped.config["simulation_frequency"])
-    track = [float(vehicles[-1].position[coordinate])]
+    pick = slice(None) if coordinate is None else coordinate
+    track = [np.array(vehicles[-1].position[pick], dtype=float)]
     for _ in range(int(round(seconds * freq))):
         for v in vehicles:
             v.act()
         for v in vehicles:
             v.step(1.0 / freq)
-        track.append(float(vehicles[-1].position[coordinate]))
+        track.append(np.array(vehicles[-1].position[pick], dtype=float))
     return np.arange(len(track)) / freq, np.array(track)
 
 
@@ -267,14 +268,11 @@ def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
 
 @pytest.mark.parametrize("v0", [-1.2, 0.0, 0.5])
 def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_lets_it(monkeypatch, v0):
-    """highway-env's lane controller aims the heading at most π/4 off the lane's, so a car moves sideways at most at
-    v sin(π/4): one that crawls, stands or backs up in a jam hardly leaves its lane. The prediction decayed the
-    offset to the target lane with a 1 s time constant whatever the speed, and cleared the ego's lane 1 s early
-    (highway-fast-v0, vehicles_density 3.0, seed 1128, unseen: a car backing up while changing lanes). Reference:
-    highway-env's own simulation of the car (15 Hz)."""
+    """A car that crawls, stands or backs up in a jam hardly leaves its lane: its sideways motion is bounded by its
+    speed. The prediction decayed the offset to the target lane with a 1 s time constant whatever the speed, and
+    cleared the ego's lane 1 s early (highway-fast-v0, vehicles_density 3.0, seed 1128, unseen: a car backing up
+    while changing lanes). Reference: highway-env's own simulation of the car (the env's 5 Hz)."""
     from highway_env.vehicle.behavior import IDMVehicle
-
-    from planner._prediction import LATERAL_RATE
 
     env, road, ego, lane = _highway_with_idm_defaults(monkeypatch)
     car = IDMVehicle(road, lane.position(200.0, 0.0), 0.0, v0, target_speed=max(v0, 0.0) + 1.0)
@@ -291,8 +289,43 @@ def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_let
     np.testing.assert_allclose(pred_y, sim_y, atol=0.6)
     v = np.maximum(pred.speed_t[0], 0.0)
     reach = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(times))])  # forward travel [m]
-    assert np.all(np.abs(pred.xy[0, :, 1] - 4.0) <= LATERAL_RATE * reach + 0.1)
-    assert float(pred.xy[0, 10, 1]) - 4.0 < 1.0  # the 1 s exponential moved it 2.5 m in the first second
+    assert np.all(np.abs(pred.xy[0, :, 1] - 4.0) <= reach + 0.1)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "highway-v0"])
+@pytest.mark.parametrize("v0", [8.0, 15.0, 25.0])
+def test_a_lane_change_at_speed_is_predicted_as_highway_env_drives_it(monkeypatch, env_id, v0):
+    """The prediction integrates highway-env's lane controller and kinematic bicycle with the env's own frame (5 Hz in
+    highway-fast-v0, 15 Hz in highway-v0), so a lane change, from its start or half a second in, is where
+    highway-env puts it. mplib 0.6.4's 1 s exponential decay of the offset lagged it by up to 0.9 m (at 25 m/s the
+    change is 90% done in 1 s), and its position along the lane ignored the distance spent moving sideways."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    _highway_with_idm_defaults(monkeypatch)[0].close()  # the class's IDM values
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    road, ego = env.unwrapped.road, env.unwrapped.vehicle
+    ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
+    lane = road.network.get_lane(("0", "1", 1))
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    times = np.arange(0.0, 3.01, 0.1)
+    for frames_in in (0, freq // 2):
+        car = IDMVehicle(road, lane.position(200.0, 0.0), 0.0, v0, target_speed=v0)
+        car.enable_lane_change = False
+        car.target_lane_index = ("0", "1", 2)  # 4 m to the left
+        road.vehicles = [ego, car]
+        _simulate(env, (car,), frames_in / freq, 1)
+        state = WorldState.from_env(env)
+        pred = predict_idm(state, times)
+        old = predict_idm(state, times, tau_lateral=1.0)
+        t_sim, xy = _simulate(env, (car,), 3.0, None)
+        y_err = np.abs(np.interp(t_sim, times, pred.xy[0, :, 1]) - xy[:, 1])
+        x_err = np.abs(np.interp(t_sim, times, pred.xy[0, :, 0]) - xy[:, 0])
+        assert np.max(y_err) < 0.05, (frames_in, np.max(y_err))
+        assert np.max(x_err) < 0.25, (frames_in, np.max(x_err))  # what is left: IDM's speed on its 0.25 s grid
+        if frames_in == 0:
+            assert np.max(np.abs(np.interp(t_sim, times, old.xy[0, :, 1]) - xy[:, 1])) > 0.5
     env.close()
 
 
@@ -613,3 +646,32 @@ def test_a_follower_before_an_s_bend_is_a_follower():
     finally:
         runner.close()
     assert not m["crashed"] and not m["offroad"] and m["emergency_plans"] == 0
+
+
+@pytest.mark.parametrize("toward_ego", [False, True])
+def test_a_car_changing_lanes_is_an_rss_leader_only_where_its_lane_change_takes_it(base_state, toward_ego):
+    """highway-v0 seed 6 at 1.2 s: the ego at 30 m/s in its lane, a 19 m/s car 11 m ahead a lane over, halfway
+    through a lane change *away* from the ego, its body turned 0.24 rad off the lane. Taking its heading for the
+    direction of its lane put the ego inside that lane (its centre line drawn back along the heading passes 2.5 m from
+    the ego): every plan broke RSS to it and the ego braked at 6 m/s² for nothing. The RSS frame is now its lane's
+    direction (``Prediction.frame``). Turned the other way, the same car cuts into the ego's lane, and there it is
+    the ego's leader: the plan must slow down."""
+    from dataclasses import replace
+
+    sign = -1.0 if toward_ego else 1.0
+    y = 4.0 + sign * 1.25  # lane 1's centre is at 4 m; it changes to lane 0 (toward) or lane 2 (away)
+    other = replace(_car(111.2, 1, 19.3), state=np.array([111.2, y, sign * 0.236, 19.3]),
+                    target_lane_index=("0", "1", 0 if toward_ego else 2))
+    state = _scene(base_state, (100.0, 0.0, 0.0, 30.0), [other])  # the ego in lane 0
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    planner = PrimitivePlanner(bundled_library(), cfg)
+    plan = planner.plan(state)
+    pred = predict_idm(state, np.arange(0.0, 4.01, 0.1))
+    assert pred.frame is not None and abs(float(pred.frame[0, 0])) < 1e-12  # the lane's direction
+    assert abs(float(pred.heading[0, 0]) - sign * 0.236) < 1e-9  # the box stays turned as the car's body is
+    speed_2s = float(np.interp(2.0, plan[:, 0], plan[:, 4]))
+    if toward_ego:  # it comes into the ego's lane 11 m ahead at 11 m/s less: brake
+        assert speed_2s < 25.0
+    else:  # it leaves lane 1, and the ego's lane 0 was never its lane: keep going
+        assert not planner.info.emergency
+        assert speed_2s > 28.0
