@@ -7,14 +7,14 @@ the interaction-free model described below; both share :func:`predict_vehicle` f
 
 Each vehicle keeps its current speed and follows the centre line of its *target* lane
 (``target_lane_index`` of highway-env's controlled vehicles, else its closest lane), continued along its
-own route (or ``RoadNetwork.next_lane`` without one). Its offset from that lane and its heading against
-it follow highway-env's own lane controller and kinematic bicycle, integrated frame by frame at the
-simulation's step (:func:`lane_controller`), so a lane change already in progress is completed where
-highway-env completes it, and a car that crawls or backs up hardly moves sideways. In a curve the car
-settles at :func:`steady_offset`, and its body heading lags the course by the slip angle of the bicycle
-(:func:`body_heading`). ``tau_lateral`` selects mplib 0.6.4's simpler model instead: the offset decays
-exponentially with that time constant, no faster than v sin(π/4) (:func:`saturated_offset`). Solid
-obstacles stand still.
+own route (or ``RoadNetwork.next_lane`` without one). On a straight lane its offset from that lane and its
+heading against it follow highway-env's own lane controller and kinematic bicycle, integrated frame by
+frame at the simulation's step (:func:`lane_controller`), so a lane change already in progress is completed
+where highway-env completes it, and a car that crawls or backs up hardly moves sideways. On a curved lane
+the offset decays exponentially (``CURVE_TAU_LATERAL``, no faster than v sin(π/4): :func:`saturated_offset`)
+towards :func:`steady_offset`, where the car settles, and its body heading lags the course by the slip angle
+of the bicycle (:func:`body_heading`). ``tau_lateral`` selects that decay, with its own time constant, on
+every lane (mplib 0.6.4's model). Solid obstacles stand still.
 
 What it misses, deliberately (it is the cheap baseline of interaction-free prediction):
 
@@ -53,6 +53,12 @@ __all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehic
 
 FloatArray = NDArray[np.float64]
 
+#: [s] time constant of the lateral decay on curved lanes: :func:`lane_controller` runs on straight lanes only.
+#: In a curve it acts on a linearisation about the settled offset; it did predict turning road users better at the
+#: intersection (heading p95 0.04-0.11 rad over 0.4-1.2 s against 0.13-0.17, with the body's heading carried across
+#: lane switches), but it changed how the ego drives through the roundabout, where an unseen seed (1914) then ended
+#: in a collision that mplib 0.6.4 does not have. Not shipped until that is understood.
+CURVE_TAU_LATERAL = 1.0
 #: [s] highway-env's default simulation frame (``simulation_frequency`` 15 Hz), for callers without a snapshot
 DT_SIM = 1.0 / 15.0
 
@@ -80,8 +86,9 @@ class Prediction:
     crashed : ndarray of bool, shape (N,) or None
         Crashed road users.
     frame : ndarray of shape (N, K) or None
-        Direction of the lane each road user drives along [rad]: its settled heading, without the turn of a lane
-        change (the frame of the RSS check, :func:`planner._costs.interaction_terms`); None: ``heading``.
+        Direction of the lane each road user drives along [rad], without the turn of a lane change, where the lane
+        controller model runs (straight lanes); the heading elsewhere. The frame of the RSS check
+        (:func:`planner._costs.interaction_terms`); None: ``heading``.
     """
 
     times: FloatArray
@@ -161,8 +168,8 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     heading : ndarray of shape (K,)
         Headings [rad].
     frame : ndarray of shape (K,)
-        With ``with_frame``: the lane's direction at each sample [rad], behind it by the settled slip angle in a
-        curve (the heading without the turn of a lane change); the heading where no lane is followed.
+        With ``with_frame``: the lane's direction at each sample [rad] on straight lanes (the heading without the
+        turn of a lane change), the heading on curved lanes and where no lane is followed (see ``Prediction``).
     """
     xy, head, frame = _predict_vehicle(network, other, times, tau_lateral, dist, body, dt_sim)
     return (xy, head, frame) if with_frame else (xy, head)
@@ -226,7 +233,9 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
         curved = body and not isinstance(lane_, StraightLane)
         kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
         r_ss = steady_offset(kap, v_, float(other.length)) if curved else np.zeros(local_.shape)
-        return (*_lateral(r_amp, psi_amp, r_ss, t_start, t_, v_, float(other.length), tau_lateral, dt_sim), kap)
+        # in a curve, mplib 0.6.4's decay (see CURVE_TAU_LATERAL)
+        tau = CURVE_TAU_LATERAL if curved and tau_lateral is None else tau_lateral
+        return (*_lateral(r_amp, psi_amp, r_ss, t_start, t_, v_, float(other.length), tau, dt_sim), kap)
 
     for _ in range(16):
         local = s - offset
@@ -243,11 +252,14 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
             seg_t = np.append(seg_t, t_switch)
             seg_v = np.append(seg_v, float(np.interp(s_switch, s, speeds)))
         seg_r, seg_slope, seg_psi, seg_lag, seg_kap = settle(lane, seg_local, seg_t, seg_v)
+        seg_decay = tau_lateral is not None or (body and not isinstance(lane, StraightLane))
         if n_on:
             r[on], dr_ds[on], kappa[on] = seg_r[:n_on], seg_slope[:n_on], seg_kap[:n_on]
             xy[on] = lane_position(lane, local[on] - seg_lag[:n_on], r[on])
-            frame[on] = lane_heading(lane, local[on])
-            head[on] = frame[on] + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
+            head[on] = lane_heading(lane, local[on]) + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
+            # the RSS frame: the lane's direction where the lane controller runs, the heading (as in mplib 0.6.4)
+            # where the decay does
+            frame[on] = head[on] if seg_decay else lane_heading(lane, local[on])
             remaining &= ~on
         if not np.any(remaining):
             break
@@ -363,8 +375,9 @@ def lane_controller(r0: float, psi0: float, r_ss: FloatArray, t0: float, times: 
     it exactly as highway-env does, with Euler steps of ``dt_sim`` from ``t0`` (within 1e-9 m of highway-env's own
     simulation at its 15 and 5 Hz). A lane change at 25 m/s is 90% done in 1 s; the exponential decay of mplib 0.6.4
     (1 s time constant) lagged it by up to 0.9 m. A car at a crawl turns its wheels fully but hardly moves; one that
-    backs up (``speeds`` < 0) is held sideways. In a curve the same dynamics act on the offset to the settled one,
-    ``r_ss`` (:func:`steady_offset`), and ψ is the heading against the settled one.
+    backs up (``speeds`` < 0) is held sideways. Given a settled offset ``r_ss`` (:func:`steady_offset`), the same
+    dynamics act on the offset to it, and ψ is the heading against the settled one (:func:`predict_vehicle` uses
+    the decay in curves instead, see ``CURVE_TAU_LATERAL``).
 
     Parameters
     ----------

@@ -253,6 +253,20 @@ def test_roundabout_entrant_merging_ahead_is_predicted_through_the_merge():
     assert not result.metrics["crashed"], result.metrics
 
 
+def test_roundabout_seed_1914_drives_through_the_ring_without_stopping():
+    """roundabout-v0 seed 1914 (unseen): with highway-env's lane controller also predicted on curved lanes, a car
+    whose body pointed 0.4 rad off the ring where its entry joins it was widened in the RSS check, the ego made
+    emergency stops in the ring and an entering car hit it there at 11 s. In curves the prediction keeps the decay
+    (planner._prediction.CURVE_TAU_LATERAL): no collision, and no emergency plan, as in mplib 0.6.4."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("roundabout-v0", "primitives", bundled_library()).run(1914)
+    assert not result.metrics["crashed"], result.metrics
+    assert result.metrics["emergency_plans"] == 0
+    assert result.metrics["mean_speed_mps"] > 7.5
+
+
 def test_the_ego_lane_at_a_branch_is_taken_from_the_route():
     """Where the junction's lanes branch (the straight lane and the turns start at the same point) highway-env's
     closest lane may be a branch that is not on the ego's route; the snapshot then names the route's branch, as long
