@@ -73,7 +73,8 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tu
                             if vid not in now or k >= h.shape[0]:
                                 continue
                             lo, hi = max(k - 2, 0), min(k + 2, h.shape[0] - 1)
-                            rate = abs(float(h[hi] - h[lo])) / (cfg.dt * (hi - lo))
+                            # wrapped: a heading near ±π crosses over (mplib 0.6.4 counted those as turning)
+                            rate = abs(float(wrap_angle(h[hi] - h[lo]))) / (cfg.dt * (hi - lo))
                             st = now[vid]
                             d = st[:2] - xy[k]
                             c, s = np.cos(h[k]), np.sin(h[k])

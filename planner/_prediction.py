@@ -53,11 +53,13 @@ __all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehic
 
 FloatArray = NDArray[np.float64]
 
-#: [s] time constant of the lateral decay on curved lanes: :func:`lane_controller` runs on straight lanes only.
-#: In a curve it acts on a linearisation about the settled offset; it did predict turning road users better at the
-#: intersection (heading p95 0.04-0.11 rad over 0.4-1.2 s against 0.13-0.17, with the body's heading carried across
-#: lane switches), but it changed how the ego drives through the roundabout, where an unseen seed (1914) then ended
-#: in a collision that mplib 0.6.4 does not have. Not shipped until that is understood.
+#: [s] time constant of the lateral decay of a road user whose predicted path runs through a curved lane:
+#: :func:`lane_controller` predicts paths along straight lanes only. In a curve it acts on a linearisation about the
+#: settled offset; it did predict turning road users better at the intersection (heading p95 0.04-0.11 rad over
+#: 0.4-1.2 s against 0.13-0.17, with the body's heading carried across lane switches), but it changed how the ego
+#: drives through the roundabout, where an unseen seed (1914) then ended in a collision that mplib 0.6.4 does not
+#: have. Mixing the two along one path (the controller on its straight parts) left turning road users' heading p95
+#: at the intersection 0.03 rad worse than the decay alone. Not shipped until that is understood.
 CURVE_TAU_LATERAL = 1.0
 #: [s] highway-env's default simulation frame (``simulation_frequency`` 15 Hz), for callers without a snapshot
 DT_SIM = 1.0 / 15.0
@@ -184,6 +186,7 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
     index = other.target_lane_index or other.lane_index
     if dist is None:
         dist = v * times
+    dist0 = dist
     if other.static or index is None or float(np.max(np.abs(dist))) <= 1e-6:
         return np.tile([x, y], (k, 1)), np.full(k, theta), np.full(k, theta)
     if other.crashed and body:
@@ -219,9 +222,6 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
     # the lateral motion starts from offset r_amp and heading psi_amp against the current lane at t_start
     r_amp, t_start = r0, 0.0
     psi_amp = float(wrap_angle(theta - float(lane_heading(lane, np.array([s0]))[0])))
-    if body and not isinstance(lane, StraightLane):  # in a curve the body settles behind the course by the slip
-        psi_amp += float(np.clip(_slip(_lane_curvature(lane, np.array([s0])), float(other.length)),
-                                 -MAX_SLIP, MAX_SLIP)[0])
     remaining = np.ones(k, dtype=bool)
     kappa = np.zeros(k)  # lane curvature along the path (0 where it runs straight on past the road's end)
 
@@ -233,11 +233,12 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
         curved = body and not isinstance(lane_, StraightLane)
         kap = _lane_curvature(lane_, local_) if curved else np.zeros(local_.shape)
         r_ss = steady_offset(kap, v_, float(other.length)) if curved else np.zeros(local_.shape)
-        # in a curve, mplib 0.6.4's decay (see CURVE_TAU_LATERAL)
-        tau = CURVE_TAU_LATERAL if curved and tau_lateral is None else tau_lateral
-        return (*_lateral(r_amp, psi_amp, r_ss, t_start, t_, v_, float(other.length), tau, dt_sim), kap)
+        return (*_lateral(r_amp, psi_amp, r_ss, t_start, t_, v_, float(other.length), tau_lateral, dt_sim), kap)
 
     for _ in range(16):
+        if tau_lateral is None and not isinstance(lane, StraightLane):
+            # a path through a curve: mplib 0.6.4's decay on the whole of it (see CURVE_TAU_LATERAL)
+            return _predict_vehicle(network, other, times, CURVE_TAU_LATERAL, dist0, body, dt_sim)
         local = s - offset
         on = remaining & (local <= lane.length)
         n_on = int(np.count_nonzero(on))
@@ -252,14 +253,13 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
             seg_t = np.append(seg_t, t_switch)
             seg_v = np.append(seg_v, float(np.interp(s_switch, s, speeds)))
         seg_r, seg_slope, seg_psi, seg_lag, seg_kap = settle(lane, seg_local, seg_t, seg_v)
-        seg_decay = tau_lateral is not None or (body and not isinstance(lane, StraightLane))
         if n_on:
             r[on], dr_ds[on], kappa[on] = seg_r[:n_on], seg_slope[:n_on], seg_kap[:n_on]
             xy[on] = lane_position(lane, local[on] - seg_lag[:n_on], r[on])
             head[on] = lane_heading(lane, local[on]) + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
             # the RSS frame: the lane's direction where the lane controller runs, the heading (as in mplib 0.6.4)
             # where the decay does
-            frame[on] = head[on] if seg_decay else lane_heading(lane, local[on])
+            frame[on] = head[on] if tau_lateral is not None else lane_heading(lane, local[on])
             remaining &= ~on
         if not np.any(remaining):
             break
