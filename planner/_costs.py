@@ -428,10 +428,12 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                     # in the frame of the road user's lane (see planner._safety), where its box, turned by
                     # its heading against the lane, reaches ph_l_f along and ph_w_f across
                     of = pred_frame[i, k]
-                    cos3, sin3 = math.cos(of), math.sin(of)
-                    turn = oh - of
-                    tc, ts = abs(math.cos(turn)), abs(math.sin(turn))
-                    ph_l_f, ph_w_f = ph_l * tc + ph_w * ts, ph_w * tc + ph_l * ts
+                    if of == oh:  # along its lane (no lane change): its own frame, as computed above
+                        cos3, sin3, ph_l_f, ph_w_f = cos2, sin2, ph_l, ph_w
+                    else:
+                        cos3, sin3 = math.cos(of), math.sin(of)
+                        tc, ts = abs(math.cos(oh - of)), abs(math.sin(oh - of))
+                        ph_l_f, ph_w_f = ph_l * tc + ph_w * ts, ph_w * tc + ph_l * ts
                     lon = -(dx * cos3 + dy * sin3)  # ego centre ahead (> 0) or behind (< 0) the road user's
                     lat_o = -(-dx * sin3 + dy * cos3)
                     rel = ex_h - of

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, overload
 
 import numba
 import numpy as np
@@ -120,22 +119,9 @@ class Prediction:
                           frame=None if self.frame is None else self.frame[idx])
 
 
-@overload
-def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
-                    tau_lateral: float | None = ..., dist: FloatArray | None = ..., *, body: bool = ...,
-                    dt_sim: float = ..., with_frame: Literal[False] = ...) -> tuple[FloatArray, FloatArray]: ...
-
-
-@overload
-def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
-                    tau_lateral: float | None = ..., dist: FloatArray | None = ..., *, body: bool = ...,
-                    dt_sim: float = ..., with_frame: Literal[True]) -> tuple[FloatArray, FloatArray, FloatArray]: ...
-
-
 def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,
                     tau_lateral: float | None = None, dist: FloatArray | None = None, *, body: bool = True,
-                    dt_sim: float = DT_SIM, with_frame: bool = False
-                    ) -> tuple[FloatArray, FloatArray] | tuple[FloatArray, FloatArray, FloatArray]:
+                    dt_sim: float = DT_SIM) -> tuple[FloatArray, FloatArray]:
     """Lane-following constant-speed prediction of one road user.
 
     Parameters
@@ -160,8 +146,6 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
     dt_sim : float
         The simulation's frame [s] (``WorldState.dt_sim``): highway-env integrates its vehicles with Euler steps
         of this length, and :func:`lane_controller` does the same.
-    with_frame : bool
-        Also return the direction of the lane it drives along (``Prediction.frame``).
 
     Returns
     -------
@@ -169,18 +153,15 @@ def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray
         Positions [m].
     heading : ndarray of shape (K,)
         Headings [rad].
-    frame : ndarray of shape (K,)
-        With ``with_frame``: the lane's direction at each sample [rad] on straight lanes (the heading without the
-        turn of a lane change), the heading on curved lanes and where no lane is followed (see ``Prediction``).
     """
-    xy, head, frame = _predict_vehicle(network, other, times, tau_lateral, dist, body, dt_sim)
-    return (xy, head, frame) if with_frame else (xy, head)
+    xy, head, _ = _predict_vehicle(network, other, times, tau_lateral, dist, body, dt_sim)
+    return xy, head
 
 
 def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray, tau_lateral: float | None,
                      dist: FloatArray | None, body: bool, dt_sim: float
                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Positions, headings and lane directions of :func:`predict_vehicle`."""
+    """Positions, headings and RSS frames (``Prediction.frame``) of :func:`predict_vehicle`."""
     x, y, theta, v = (float(c) for c in other.state)
     k = times.shape[0]
     index = other.target_lane_index or other.lane_index
@@ -256,10 +237,8 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
         if n_on:
             r[on], dr_ds[on], kappa[on] = seg_r[:n_on], seg_slope[:n_on], seg_kap[:n_on]
             xy[on] = lane_position(lane, local[on] - seg_lag[:n_on], r[on])
-            head[on] = lane_heading(lane, local[on]) + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
-            # the RSS frame: the lane's direction where the lane controller runs, the heading (as in mplib 0.6.4)
-            # where the decay does
-            frame[on] = head[on] if tau_lateral is not None else lane_heading(lane, local[on])
+            frame[on] = lane_heading(lane, local[on])
+            head[on] = frame[on] + (seg_psi[:n_on] if body else np.arctan(dr_ds[on]))
             remaining &= ~on
         if not np.any(remaining):
             break
@@ -300,10 +279,11 @@ def _predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArra
     # continuity with the measured pose at t = 0 (lane approximation error fades over 1 s)
     fade = np.exp(-times / 1.0)[:, None]
     xy = xy + fade * (np.array([x, y]) - xy[0])
-    if body and np.any(kappa):
+    if body and np.any(kappa):  # only the decay's paths through curves have a curvature
         head = body_heading(head, kappa, float(other.length))
-        frame = body_heading(frame, kappa, float(other.length))
-    return xy, head, frame
+    # the RSS frame: the lanes' direction where the lane controller runs (straight lanes only), the heading itself
+    # (as in mplib 0.6.4) where the decay does
+    return xy, head, frame if tau_lateral is None else head
 
 
 def body_heading(course: FloatArray, kappa: FloatArray, length: float) -> FloatArray:
@@ -351,7 +331,8 @@ def _lateral(r_amp: float, psi_amp: float, r_ss: FloatArray, t_start: float, tim
     """Offsets, slopes dr/ds, headings against the settled one and arc length lost (each (K,)).
 
     :func:`predict_vehicle`'s lateral model: :func:`lane_controller` for ``tau_lateral`` None, else the exponential
-    decay of mplib 0.6.4 (which loses none).
+    decay of mplib 0.6.4 (which loses none; its slope is taken at the speed where the lane's samples start, where
+    0.6.4 took the road user's speed at the decision).
     """
     if tau_lateral is None:
         return lane_controller(r_amp, psi_amp, r_ss, t_start, times, speeds, length, dt_sim)

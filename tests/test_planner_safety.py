@@ -157,8 +157,8 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     assert np.all(speed[:-1][~(is_idm & ~crashed)] >= 0.0)
 
 
-def _highway_with_idm_defaults(monkeypatch):
-    """highway-fast-v0 with highway-env's own IDM values on the class (intersection-v0, built by other tests of this
+def _highway_with_idm_defaults(monkeypatch, env_id: str = "highway-fast-v0"):
+    """A highway env with highway-env's own IDM values on the class (intersection-v0, built by other tests of this
     process, overwrites them), the ego stopped far behind, and its lane 1; the caller fills ``road.vehicles``."""
     from highway_env.vehicle.behavior import IDMVehicle
 
@@ -167,7 +167,7 @@ def _highway_with_idm_defaults(monkeypatch):
     for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
                             "DELTA"), IDM_DEFAULTS, strict=True):
         monkeypatch.setattr(IDMVehicle, name, value)
-    env = gym.make("highway-fast-v0")
+    env = gym.make(env_id)
     env.reset(seed=0)
     road = env.unwrapped.road
     ego = env.unwrapped.vehicle
@@ -302,12 +302,7 @@ def test_a_lane_change_at_speed_is_predicted_as_highway_env_drives_it(monkeypatc
     change is 90% done in 1 s), and its position along the lane ignored the distance spent moving sideways."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    _highway_with_idm_defaults(monkeypatch)[0].close()  # the class's IDM values
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    road, ego = env.unwrapped.road, env.unwrapped.vehicle
-    ego.position, ego.speed = np.array([50.0, 0.0]), 0.0
-    lane = road.network.get_lane(("0", "1", 1))
+    env, road, ego, lane = _highway_with_idm_defaults(monkeypatch, env_id)
     freq = int(env.unwrapped.config["simulation_frequency"])
     times = np.arange(0.0, 3.01, 0.1)
     for frames_in in (0, freq // 2):
