@@ -86,6 +86,7 @@ class PlannerConfig:
     headway_s: float = 0.6  # [s] time headway to a leader below which the TTC cost applies
     perception_range: float = 150.0  # [m] other vehicles farther than this are ignored
     junction_gap_s: float = 0.3  # [s] time gap accepted before entering a junction (planner._junction)
+    junction_merge_gap_s: float = 1.0  # [s] the same, to road users bound for the ego's exit road
     junction_accel: float = 2.5  # [m/s^2] acceleration assumed when checking a junction gap
     junction_stop_decel: float = 3.5  # [m/s^2] braking towards a closed junction gate's stop line
     curvy_radius: float = 60.0  # [m] curves tighter than this ahead make lane following a candidate plan
@@ -191,7 +192,7 @@ class PlannerConfig:
             _check_range(name, getattr(self, name), 0.0, high, low_open=True)
         nonneg: dict[str, float] = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0,
                                     "offroad_margin": 20.0, "headway_s": 60.0,
-                                    "junction_gap_s": 60.0, "rss_response_s": 5.0,
+                                    "junction_gap_s": 60.0, "junction_merge_gap_s": 60.0, "rss_response_s": 5.0,
                                     "rss_follower_response_s": 5.0, "rss_min_gap": 20.0}
         for name, high in nonneg.items():
             _check_range(name, getattr(self, name), 0.0, high)

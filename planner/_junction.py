@@ -16,7 +16,12 @@ Rule, evaluated at each decision while the ego's front is before the junction en
 3. Gap. The gap is accepted if no predicted road user (lane following at constant speed along its own
    route, over the whole go profile) overlaps the ego's box on the go profile, with the other box
    stretched by ``v · junction_gap_s`` along its heading: a time gap of ``junction_gap_s`` both before
-   and after.
+   and after. A road user bound for the road the ego leaves the junction on (merging into the ego's lane
+   there, or already on it) gets ``junction_merge_gap_s`` instead: whichever of the two reaches the merge
+   second must follow the other, which a crossing gap does not leave room for. With 0.3 s for it too, the
+   ego entered just behind or beside such a car and stopped in the junction once its go plan ran into it
+   (intersection-v0 seeds 2119 and 2120, unseen: hit there by a car from its own entry and by a crossing
+   car).
 4. Otherwise the gate is closed: the reference speed is capped so that the ego stops with
    ``comfort_decel`` at the stop line, and edges whose front passes it are discarded — unless the ego can
    no longer stop with ``emergency_decel`` before its front reaches the junction entry (then it is committed and
@@ -127,9 +132,61 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
     return t, s, v
 
 
+def _exit_road(state: WorldState, path: ReferencePath) -> tuple[str, str] | None:
+    """The road segment ``(from, to)`` the ego's path takes after its first junction, or None."""
+    inside = False
+    for li in path.lane_indices:
+        if _inside_junction(state.road.network, li):
+            inside = True
+        elif inside:
+            return li[0], li[1]
+    return None
+
+
+def _inside_junction(network, lane_index: tuple | None) -> bool:
+    """Whether a lane is one of a junction's inner lanes (its start node branches to two or more nodes)."""
+    return lane_index is not None and len(network.graph.get(lane_index[0], {})) >= 2
+
+
+def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road: tuple[str, str] | None) -> bool:
+    """Whether a road user's lane or route is on the ego's exit road (it merges into the ego's lane there)."""
+    if exit_road is None:
+        return False
+    lanes = [*(route or []), lane_index]
+    return any(li is not None and (li[0], li[1]) == exit_road for li in lanes)
+
+
+def _hypotheses(network, other, t: FloatArray, accel: float, gap_s: float, merge_gap_s: float | None,
+                exit_road: tuple[str, str] | None, dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
+    """The gate's predictions of one road user: ``(xy (K, 2), heading (K,), stretch [m])`` each, all checked.
+
+    A moving road user follows its route at constant speed, its box stretched by its time gap. One standing
+    (``v < 0.5`` m/s) on its approach, a queue at its own stop line, stays. One standing inside the junction is
+    yielding there, and drives on as soon as its conflict is gone (highway-env re-decides yielding every frame),
+    so it is checked both standing and moving off at ``accel`` up to its lane's speed limit: the gate took a
+    straight-on car stopped short of the crossing for standing, it moved off into the ego's path, and the ego
+    stopped in the junction (intersection-v0 seed 2356, unseen).
+    """
+    v_o = float(other.state[3])
+    standing = other.static or v_o < 0.5
+    if not standing:
+        o_xy, o_h = predict_vehicle(network, other, t, dt_sim=dt_sim)
+        merging = merge_gap_s is not None and _merges_into(other.route, other.lane_index, exit_road)
+        return [(o_xy, o_h, v_o * (merge_gap_s if merging else gap_s))]
+    stay = (np.broadcast_to(other.state[:2], (t.shape[0], 2)), np.full(t.shape, float(other.state[2])), 0.0)
+    if other.static or not _inside_junction(network, other.lane_index):
+        return [stay]
+    v_max = max(float(network.get_lane(other.lane_index).speed_limit or 10.0), 1.0)
+    v_start = max(v_o, 0.0)
+    ta = np.minimum(t, (v_max - v_start) / accel)
+    dist = v_start * ta + 0.5 * accel * ta**2 + v_max * (t - ta)
+    o_xy, o_h = predict_vehicle(network, other, t, dist=dist, dt_sim=dt_sim)
+    return [stay, (o_xy, o_h, 0.0)]
+
+
 def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel: float, margin: float,
                   emergency_decel: float, dt: float = 0.2, t_max: float = 12.0,
-                  max_range: float = 120.0) -> JunctionGate | None:
+                  max_range: float = 120.0, merge_gap_s: float | None = None) -> JunctionGate | None:
     """Apply the gap-acceptance rule of the module docstring.
 
     Parameters
@@ -152,6 +209,8 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
         Longest go profile [s].
     max_range : float
         Road users farther than this from the ego are ignored [m].
+    merge_gap_s : float or None
+        Time gap to road users bound for the ego's exit road [s] (None: ``gap_s``).
 
     Returns
     -------
@@ -177,24 +236,18 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     head = path.heading_at(s)
     ego_half = np.array([half_len + margin, 0.5 * state.ego_width + margin])
     network = state.road.network
+    exit_road = _exit_road(state, path) if merge_gap_s is not None else None
     for i, other in enumerate(state.others):
         if float(np.hypot(*(other.state[:2] - state.ego[:2]))) > max_range:
             continue
-        v_o = float(other.state[3])
-        if other.static or v_o < 0.5:
-            o_xy = np.broadcast_to(other.state[:2], xy.shape)
-            o_h = np.full(t.shape, float(other.state[2]))
-            stretch = 0.0
-        else:
-            o_xy, o_h = predict_vehicle(network, other, t, dt_sim=state.dt_sim)
-            stretch = v_o * gap_s
         # the search handles road users ahead in the ego's own lane and road (followers, leaders)
         if other.lane_index is not None and other.lane_index[:2] == state.ego_lane_index[:2]:
             continue
-        o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
-        hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
-        if np.any(hit):
-            return JunctionGate(s_entry, s_exit, False, s_stop, i, float(t[np.argmax(hit)]))
+        for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap_s, exit_road, state.dt_sim):
+            o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
+            hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
+            if np.any(hit):
+                return JunctionGate(s_entry, s_exit, False, s_stop, i, float(t[np.argmax(hit)]))
     return JunctionGate(s_entry, s_exit, True, s_stop)
 
 

@@ -209,7 +209,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                         respect_speed_limit=config.respect_speed_limit,
                                         comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
-                         margin=config.margin_lat, emergency_decel=config.emergency_decel)
+                         margin=config.margin_lat, emergency_decel=config.emergency_decel,
+                         merge_gap_s=config.junction_merge_gap_s)
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
@@ -268,10 +269,13 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                  accel=config.junction_accel)
         if not _plan_collides(ctx, config, go):
             ctx.go_plan = go
-        elif path.s_ego + 0.5 * state.ego_length <= gate.s_entry and gate.s_stop - path.s_ego >= (
+        elif gate.s_entry - 0.5 * state.ego_length - path.s_ego >= (
                 float(state.ego[3]) ** 2 / (2.0 * config.emergency_decel)):
             # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
-            # waiting rather than creeping into the junction
+            # waiting rather than creeping into the junction. The test is the gate's own for commitment (the
+            # front can still stop before the entry): until mplib 0.6.6 it was the stop line, which a closed
+            # gate lets the ego pass by 0.3 m, so an ego standing there counted as committed and crept in while
+            # the go plan failed (intersection-v0 seed 2318, unseen: it stopped in the junction and was hit)
             ctx.gate = gate = replace(gate, is_open=False)
         else:
             # inside the junction, or committed to it (it can no longer stop at the line): standing in it is the
