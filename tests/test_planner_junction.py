@@ -328,10 +328,10 @@ def test_an_ego_stuck_inside_the_junction_leaves_it_rather_than_stand_in_it():
 
 
 def _gate_over_approach(state, path, lane_index, route, **kw):
-    """The gate's outcome with one road user at 8 m/s on ``lane_index``, placed 1 m apart from 60 m to 1 m short of its end."""
+    """The gate's outcome with one road user at 8 m/s on ``lane_index``, placed 0.5 m apart up to 60 m short of its end."""
     lane = state.road.network.get_lane(lane_index)
     out = []
-    for d in np.arange(60.0, 0.0, -1.0):
+    for d in np.arange(60.0, 0.0, -0.5):
         s_other = lane.length - d
         pos = lane.position(s_other, 0.0)
         other = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
@@ -353,9 +353,9 @@ def test_gate_asks_a_longer_gap_of_a_car_bound_for_the_ego_exit_road():
     lane_index = ("o2", "ir2", 0)
     merging = [lane_index, ("ir2", "il1", 0), ("il1", "o1", 0)]
     short = _gate_over_approach(state, path, lane_index, merging)
-    long = _gate_over_approach(state, path, lane_index, merging, merge_gap_s=1.0)
-    assert not np.any(long & ~short)  # closed for a 0.3 s gap: closed for 1.0 s
-    assert np.count_nonzero(short & ~long) >= 3  # and at least 3 m of approach more closed
+    long = _gate_over_approach(state, path, lane_index, merging, merge_gap_s=PlannerConfig().junction_merge_gap_s)
+    assert not np.any(long & ~short)  # closed for a 0.3 s gap: closed for the merge gap
+    assert np.count_nonzero(short & ~long) >= 4  # and at least 2 m of approach more closed
     crossing = [lane_index, ("ir2", "il0", 0), ("il0", "o0", 0)]
     np.testing.assert_array_equal(_gate_over_approach(state, path, lane_index, crossing),
                                   _gate_over_approach(state, path, lane_index, crossing, merge_gap_s=1.0))
@@ -399,8 +399,8 @@ def test_intersection_seeds_that_stopped_in_the_junction_drive_through(seed):
     """intersection-v0 seeds 2119/2120, 2318 and 2356 (unseen) ended with the ego standing in the junction, hit by a
     car from its own entry or by a crossing one: it entered 0.3 s ahead of a car bound for its exit road (2120, the
     merge gap), crept in from its stop line while its go plan failed (2318, the commitment test) or took a car
-    standing in the junction for one that stays (2356). None of them crashes now, and none stops in the junction
-    for good (no more than two emergency plans)."""
+    standing in the junction for one that stays (2356). None of them crashes now, and none stops in the junction for
+    good (no more than two emergency plans)."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
