@@ -42,12 +42,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
 from planner._collision import boxes_overlap
 from planner._prediction import predict_vehicle
 from planner._road import ReferencePath
-from planner._world import WorldState
+from planner._world import OtherVehicle, WorldState
 
 __all__ = ["JunctionGate", "junction_span", "junction_gate", "cap_at_stop_line"]
 
@@ -133,7 +134,7 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
 
 
 def _exit_road(state: WorldState, path: ReferencePath) -> tuple[str, str] | None:
-    """The road segment ``(from, to)`` the ego's path takes after its first junction, or None."""
+    """Return the road segment ``(from, to)`` the ego's path takes after its first junction, or None."""
     inside = False
     for li in path.lane_indices:
         if _inside_junction(state.road.network, li):
@@ -143,7 +144,7 @@ def _exit_road(state: WorldState, path: ReferencePath) -> tuple[str, str] | None
     return None
 
 
-def _inside_junction(network, lane_index: tuple | None) -> bool:
+def _inside_junction(network: RoadNetwork, lane_index: tuple | None) -> bool:
     """Whether a lane is one of a junction's inner lanes (its start node branches to two or more nodes)."""
     return lane_index is not None and len(network.graph.get(lane_index[0], {})) >= 2
 
@@ -156,9 +157,10 @@ def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road:
     return any(li is not None and (li[0], li[1]) == exit_road for li in lanes)
 
 
-def _hypotheses(network, other, t: FloatArray, accel: float, gap_s: float, merge_gap_s: float | None,
-                exit_road: tuple[str, str] | None, dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
-    """The gate's predictions of one road user: ``(xy (K, 2), heading (K,), stretch [m])`` each, all checked.
+def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel: float, gap_s: float,
+                merge_gap_s: float | None, exit_road: tuple[str, str] | None,
+                dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
+    """Return the gate's predictions of one road user, ``(xy (K, 2), heading (K,), stretch [m])`` each; all are checked.
 
     A moving road user follows its route at constant speed, its box stretched by its time gap. One standing
     (``v < 0.5`` m/s) on its approach, a queue at its own stop line, stays. One standing inside the junction is
@@ -171,8 +173,10 @@ def _hypotheses(network, other, t: FloatArray, accel: float, gap_s: float, merge
     standing = other.static or v_o < 0.5
     if not standing:
         o_xy, o_h = predict_vehicle(network, other, t, dt_sim=dt_sim)
-        merging = merge_gap_s is not None and _merges_into(other.route, other.lane_index, exit_road)
-        return [(o_xy, o_h, v_o * (merge_gap_s if merging else gap_s))]
+        gap = gap_s
+        if merge_gap_s is not None and _merges_into(other.route, other.lane_index, exit_road):
+            gap = merge_gap_s
+        return [(o_xy, o_h, v_o * gap)]
     stay = (np.broadcast_to(other.state[:2], (t.shape[0], 2)), np.full(t.shape, float(other.state[2])), 0.0)
     if other.static or not _inside_junction(network, other.lane_index):
         return [stay]

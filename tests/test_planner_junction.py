@@ -328,7 +328,7 @@ def test_an_ego_stuck_inside_the_junction_leaves_it_rather_than_stand_in_it():
 
 
 def _gate_over_approach(state, path, lane_index, route, **kw):
-    """The gate's outcome with one road user at 8 m/s on ``lane_index``, placed 0.5 m apart up to 60 m short of its end."""
+    """Return the gate's outcome with a road user at 8 m/s on ``lane_index`` every 0.5 m, up to 60 m before its end."""
     lane = state.road.network.get_lane(lane_index)
     out = []
     for d in np.arange(60.0, 0.0, -0.5):
