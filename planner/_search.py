@@ -40,7 +40,9 @@ Junctions. With an open junction gate (:mod:`planner._junction`) the gate's go p
 centre line is checked with the same collision test; if it fails while the ego can still stop at the
 line, the gate is closed again (the gate accepts a small time gap, this check has the search's growing
 margins over the whole horizon); if it passes, it replaces a search plan that travels less far, so that
-the ego clears the junction instead of creeping into it.
+the ego clears the junction instead of creeping into it. Inside the junction, where the go profile runs into
+a road user ahead on the ego's own path (a slower car on the exit road), the same path at the speed that
+follows that road user is the candidate instead (``_following_go_plan``).
 """
 
 from __future__ import annotations
@@ -289,6 +291,10 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             clear = replace(ctx, exempt_follower=exempt | behind, rss=None)
             if not _plan_collides(clear, config, go):
                 ctx.go_plan = go
+            else:
+                follow = _following_go_plan(state, path, prediction, config, go)
+                if follow is not None and not _plan_collides(clear, config, follow):
+                    ctx.go_plan = follow
     elif gate is None and _curvy(path, config.curvy_radius):
         # tight curves ahead (roundabouts, turns): the library's turn primitives were learned at low speed
         # and slow the ego down well below the curve speed; following the centre line at the reference speed
@@ -364,6 +370,62 @@ def _with_hard_stop(plan: FloatArray, horizon_k: int, cfg: PlannerConfig) -> Flo
     tail = np.column_stack([t_end + tt, x + dist * math.cos(th), y + dist * math.sin(th), np.full(n_rest, th),
                             np.maximum(v - cfg.emergency_decel * tt, 0.0)])
     return np.concatenate([plan, tail])
+
+
+#: [s] time headway and [m] standstill gap of the junction's leader-following go plan
+FOLLOW_HEADWAY_S = 1.0
+FOLLOW_GAP_M = 2.0
+
+
+def _following_go_plan(state: WorldState, path: ReferencePath, prediction: Prediction, cfg: PlannerConfig,
+                       go: FloatArray) -> FloatArray | None:
+    """Return the junction go plan slowed to follow the road user predicted ahead on the ego's path (None: none).
+
+    Inside a junction the go plan accelerates to the reference speed whatever leads on the exit road; where that
+    runs into a slower leader, braking in lane would leave the ego standing in the crossing (intersection-v0 seed
+    2511, unseen). This plan keeps the go plan's path and caps its speed so that the ego keeps
+    ``FOLLOW_GAP_M + v · FOLLOW_HEADWAY_S`` behind the leader's predicted rear (speed changes within
+    ``junction_accel`` and ``emergency_decel``).
+    """
+    if prediction.n == 0:
+        return None
+    n, k_max = go.shape[0], prediction.xy.shape[1] - 1
+    kk = np.minimum(np.arange(n), k_max)
+    xy = prediction.xy[:, kk]  # (N, n, 2)
+    s_o, r_o = path.project(xy.reshape(-1, 2))
+    s_o, r_o = s_o.reshape(xy.shape[:2]), r_o.reshape(xy.shape[:2])
+    along = np.abs(wrap_angle(prediction.heading[:, kk] - path.heading_at(s_o))) < 0.25 * math.pi
+    on_path = along & (np.abs(r_o) < 0.5 * (state.ego_width + prediction.width[:, None]))
+    rear = s_o - 0.5 * prediction.length[:, None]  # (N, n)
+    s0 = float(path.project(state.ego[None, :2])[0][0])
+    ahead0 = on_path[:, 0] & (rear[:, 0] > s0)
+    if not np.any(ahead0 & np.any(on_path, axis=1)):
+        return None
+    speed = prediction.speed_t[:, kk] if prediction.speed_t is not None else np.repeat(
+        prediction.speed[:, None], n, axis=1)
+    dt = cfg.dt
+    v = np.empty(n)
+    dist = np.empty(n)
+    v[0], dist[0] = max(float(state.ego[3]), 0.0), 0.0
+    front = 0.5 * state.ego_length
+    for q in range(1, n):
+        s_front = s0 + dist[q - 1] + front
+        lead = on_path[:, q - 1] & (rear[:, q - 1] > s_front - 0.5)
+        cap = float(go[q, 4])
+        if np.any(lead):
+            j = int(np.flatnonzero(lead)[np.argmin(rear[lead, q - 1])])
+            gap = float(rear[j, q - 1]) - s_front - FOLLOW_GAP_M
+            cap = min(cap, max(float(speed[j, q - 1]) + gap / FOLLOW_HEADWAY_S, 0.0))
+        v[q] = min(max(cap, v[q - 1] - cfg.emergency_decel * dt, 0.0), v[q - 1] + cfg.junction_accel * dt)
+        dist[q] = dist[q - 1] + 0.5 * (v[q] + v[q - 1]) * dt
+    # the go plan's points at the new arc lengths (the go plan starts at the ego and follows the path)
+    d_go = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(go[:, 1:3], axis=0).T))])
+    out = go.copy()
+    out[:, 1] = np.interp(dist, d_go, go[:, 1])
+    out[:, 2] = np.interp(dist, d_go, go[:, 2])
+    out[:, 3] = np.interp(dist, d_go, go[:, 3])
+    out[:, 4] = v
+    return out
 
 
 def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> bool:

@@ -407,3 +407,41 @@ def test_intersection_seeds_that_stopped_in_the_junction_drive_through(seed):
     result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(seed)
     assert not result.metrics["crashed"], result.metrics["crash"]
     assert result.metrics["emergency_plans"] <= 2
+
+
+def test_following_go_plan_keeps_its_gap_to_a_slower_leader_on_the_path():
+    """Inside the junction the go plan may follow the road user ahead on the ego's path instead of running into it
+    (intersection-v0 seed 2511, unseen): same path, speeds capped so that the ego's front stays ``FOLLOW_GAP_M``
+    behind the leader's predicted rear; no leader, no plan."""
+    from planner._search import FOLLOW_GAP_M, _following_go_plan, build_context, lane_following_plan
+
+    env, state = _intersection_state()
+    cfg = PlannerConfig.for_env("intersection-v0")
+    lane_index = ("ir0", "il1", 0)  # the ego's left turn
+    lane = state.road.network.get_lane(lane_index)
+    pos = lane.position(2.0, 0.0)
+    slow = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(2.0), 2.0]), length=5.0, width=2.0,
+                        lane_index=lane_index, target_lane_index=lane_index, route=[lane_index, ("il1", "o1", 0)])
+    s_entry, _ = junction_span(state, _path(state))
+    path0 = _path(state)
+    xy = path0.points[np.searchsorted(path0.s, s_entry - 12.0)]  # the ego 12 m before the junction, at 8 m/s
+    state = dataclasses.replace(state, ego=np.array([xy[0], xy[1], state.ego[2], 8.0]))
+    path = _path(state)
+    for others, leads in (([slow], True), ([], False)):
+        st = dataclasses.replace(state, others=others)
+        ctx = build_context(st, cfg, cfg.horizon_s + 3.0)
+        go = lane_following_plan(st, path, decel=0.0, horizon_s=cfg.horizon_s, dt=cfg.dt, accel=cfg.junction_accel)
+        plan = _following_go_plan(st, path, ctx.prediction, cfg, go)
+        if not leads:
+            assert plan is None
+            continue
+        assert plan is not None and plan.shape == go.shape
+        np.testing.assert_allclose(plan[0], go[0])
+        assert np.all(plan[:, 4] <= go[:, 4] + 1e-9)
+        assert np.all(np.diff(plan[:, 4]) >= -cfg.emergency_decel * cfg.dt - 1e-9)
+        s_front = path.project(plan[:, 1:3])[0] + 0.5 * st.ego_length
+        k = np.minimum(np.arange(plan.shape[0]), ctx.prediction.xy.shape[1] - 1)
+        s_rear = path.project(ctx.prediction.xy[0, k])[0] - 2.5
+        assert np.min(s_rear - s_front) >= FOLLOW_GAP_M - 0.5  # the gap, up to one step of the leader's motion
+        assert np.max(go[:, 4] - plan[:, 4]) > 1.0  # and it did slow down for the leader
+    env.close()
