@@ -795,7 +795,10 @@ class PrimitivePlanner:
             k = min(go.shape[0], traj.shape[0]) - 1
             d_go = float(np.sum(np.hypot(*np.diff(go[: k + 1, 1:3], axis=0).T)))
             d_plan = float(np.sum(np.hypot(*np.diff(traj[: k + 1, 1:3], axis=0).T)))
-            if d_plan >= d_go - 1.0:
+            # at a junction the gate's gap holds for the go profile's timing: a short search plan that ends
+            # slower falls behind it after its end (intersection-v0 seed 2758, unseen: it crept into the crossing)
+            slower = ctx.gate is not None and float(traj[k, 4]) < float(go[k, 4]) - 1.0
+            if d_plan >= d_go - 1.0 and not slower:
                 return traj
         info.junction_go = True
         return go

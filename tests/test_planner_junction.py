@@ -445,3 +445,18 @@ def test_following_go_plan_keeps_its_gap_to_a_slower_leader_on_the_path():
         assert np.min(s_rear - s_front) >= FOLLOW_GAP_M - 0.5  # the gap, up to one step of the leader's motion
         assert np.max(go[:, 4] - plan[:, 4]) > 1.0  # and it did slow down for the leader
     env.close()
+
+
+def test_a_search_plan_that_ends_slower_does_not_replace_the_go_profile_at_a_junction():
+    """intersection-v0 seed 2758 at ``spawn_probability`` 0.8 (unseen): the gate's gap holds for the go profile's
+    timing, but a short search plan that travelled within 1 m of it and ended 1.1 m/s slower was kept; the ego crept
+    into the crossing at 2 m/s, stopped there and was hit from behind by a car on the same turn. It now drives through
+    on the go profile and arrives."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library(), env_config={"spawn_probability": 0.8})
+    result = runner.run(2758)
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]
+    assert result.metrics["arrived"] and result.metrics["emergency_plans"] == 0
