@@ -98,18 +98,11 @@ def junction_span(state: WorldState, path: ReferencePath) -> tuple[float, float]
     """
     if not isinstance(state.road, RegulatedRoad):
         return None
-    graph = state.road.network.graph
-    inner = [li for li in path.lane_indices if len(graph.get(li[0], {})) >= 2]
-    if not inner:
+    run = _first_junction(state.road.network, path.lane_indices)
+    if run is None:
         return None
-    first = state.road.network.get_lane(inner[0])
-    run = [inner[0]]
-    for li in path.lane_indices[path.lane_indices.index(inner[0]) + 1:]:
-        if li in inner:
-            run.append(li)
-        else:
-            break
-    last = state.road.network.get_lane(run[-1])
+    first = state.road.network.get_lane(path.lane_indices[run[0]])
+    last = state.road.network.get_lane(path.lane_indices[run[1] - 1])
     ends = np.array([first.position(0.0, 0.0), last.position(float(last.length), 0.0)])
     s, _ = path.project(ends)
     return float(s[0]), float(s[1])
@@ -133,20 +126,29 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
     return t, s, v
 
 
-def _exit_road(state: WorldState, path: ReferencePath) -> tuple[str, str] | None:
-    """Return the road segment ``(from, to)`` the ego's path takes after its first junction, or None."""
-    inside = False
-    for li in path.lane_indices:
-        if _inside_junction(state.road.network, li):
-            inside = True
-        elif inside:
-            return li[0], li[1]
-    return None
-
-
 def _inside_junction(network: RoadNetwork, lane_index: tuple | None) -> bool:
     """Whether a lane is one of a junction's inner lanes (its start node branches to two or more nodes)."""
     return lane_index is not None and len(network.graph.get(lane_index[0], {})) >= 2
+
+
+def _first_junction(network: RoadNetwork, lane_indices: list) -> tuple[int, int] | None:
+    """Return the slice ``(start, stop)`` of ``lane_indices`` that is the first run of junction lanes, or None."""
+    start = next((k for k, li in enumerate(lane_indices) if _inside_junction(network, li)), None)
+    if start is None:
+        return None
+    stop = start + 1
+    while stop < len(lane_indices) and _inside_junction(network, lane_indices[stop]):
+        stop += 1
+    return start, stop
+
+
+def _exit_road(state: WorldState, path: ReferencePath) -> tuple[str, str] | None:
+    """Return the road segment ``(from, to)`` the ego's path takes after its first junction, or None."""
+    run = _first_junction(state.road.network, path.lane_indices)
+    if run is None or run[1] >= len(path.lane_indices):
+        return None
+    li = path.lane_indices[run[1]]
+    return li[0], li[1]
 
 
 def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road: tuple[str, str] | None) -> bool:
@@ -158,7 +160,7 @@ def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road:
 
 
 def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel: float, gap_s: float,
-                merge_gap_s: float | None, exit_road: tuple[str, str] | None,
+                merge_gap_s: float, exit_road: tuple[str, str] | None,
                 dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
     """Return the gate's predictions of one road user, ``(xy (K, 2), heading (K,), stretch [m])`` each; all are checked.
 
@@ -173,9 +175,7 @@ def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel:
     standing = other.static or v_o < 0.5
     if not standing:
         o_xy, o_h = predict_vehicle(network, other, t, dt_sim=dt_sim)
-        gap = gap_s
-        if merge_gap_s is not None and _merges_into(other.route, other.lane_index, exit_road):
-            gap = merge_gap_s
+        gap = merge_gap_s if _merges_into(other.route, other.lane_index, exit_road) else gap_s
         return [(o_xy, o_h, v_o * gap)]
     stay = (np.broadcast_to(other.state[:2], (t.shape[0], 2)), np.full(t.shape, float(other.state[2])), 0.0)
     if other.static or not _inside_junction(network, other.lane_index):
@@ -240,14 +240,15 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     head = path.heading_at(s)
     ego_half = np.array([half_len + margin, 0.5 * state.ego_width + margin])
     network = state.road.network
-    exit_road = _exit_road(state, path) if merge_gap_s is not None else None
+    exit_road = _exit_road(state, path)
+    merge_gap = gap_s if merge_gap_s is None else merge_gap_s
     for i, other in enumerate(state.others):
         if float(np.hypot(*(other.state[:2] - state.ego[:2]))) > max_range:
             continue
         # the search handles road users ahead in the ego's own lane and road (followers, leaders)
         if other.lane_index is not None and other.lane_index[:2] == state.ego_lane_index[:2]:
             continue
-        for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap_s, exit_road, state.dt_sim):
+        for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road, state.dt_sim):
             o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
             hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
             if np.any(hit):

@@ -397,12 +397,11 @@ def _following_go_plan(state: WorldState, path: ReferencePath, prediction: Predi
     along = np.abs(wrap_angle(prediction.heading[:, kk] - path.heading_at(s_o))) < 0.25 * math.pi
     on_path = along & (np.abs(r_o) < 0.5 * (state.ego_width + prediction.width[:, None]))
     rear = s_o - 0.5 * prediction.length[:, None]  # (N, n)
-    s0 = float(path.project(state.ego[None, :2])[0][0])
-    ahead0 = on_path[:, 0] & (rear[:, 0] > s0)
-    if not np.any(ahead0 & np.any(on_path, axis=1)):
+    s0 = path.s_ego
+    if not np.any(on_path[:, 0] & (rear[:, 0] > s0)):
         return None
-    speed = prediction.speed_t[:, kk] if prediction.speed_t is not None else np.repeat(
-        prediction.speed[:, None], n, axis=1)
+    speed = prediction.speed_t[:, kk] if prediction.speed_t is not None else np.broadcast_to(
+        prediction.speed[:, None], (prediction.n, n))
     dt = cfg.dt
     v = np.empty(n)
     dist = np.empty(n)
