@@ -7,7 +7,9 @@ at every decision, predicts every other road user with :func:`planner._predictio
   frame by frame (lane changes, offsets, heading), body heading behind the course by the slip angle in curves;
 - ``exponential_lateral``: mplib 0.6.4's lateral model, the offset to the lane decaying with a 1 s time
   constant (``tau_lateral=1.0``), otherwise the same;
-- ``centre_line`` (``body=False``): mplib 0.4's centre-line course in curves.
+- ``centre_line`` (``body=False``): mplib 0.4's centre-line course in curves;
+- ``no_next_leaders`` (``next_leaders=False``): mplib 0.6.6's leaders, on the road user's current lane only (not
+  the leader it meets on the next lane of its route).
 
 Each prediction is compared with the same road user's state at later decisions (matched by object identity), at
 horizons of 0.4, 0.8 and 1.2 s.
@@ -34,15 +36,16 @@ from typing import Any
 
 import numpy as np
 
-HORIZONS = (0.4, 0.8, 1.2)  # [s]
+HORIZONS = (0.4, 0.8, 1.2)  # [s] the default horizons (``--horizons``)
 TURNING = 0.2  # [rad/s] predicted heading rate above which a road user counts as turning
 CHANGING = 0.5  # [m] offset to the target lane's centre at the decision above which a road user changes lanes
 #: the compared models: predict_idm keyword arguments
 MODELS: dict[str, dict[str, Any]] = {"controller_model": {}, "exponential_lateral": {"tau_lateral": 1.0},
-                                     "centre_line": {"body": False}}
+                                     "centre_line": {"body": False}, "no_next_leaders": {"next_leaders": False}}
 
 
-def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tuple[float, ...]]]:
+def _errors(env_id: str, seeds: list[int], duration: float, horizons: tuple[float, ...] = HORIZONS
+            ) -> dict[str, list[tuple[float, ...]]]:
     from mplib import bundled_library
     from mplib._conventions import wrap_angle
     from planner import PlannerConfig, PrimitivePlanner
@@ -81,7 +84,7 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tu
                             rows[model].append((k * cfg.dt, rate, abs(float(wrap_angle(st[2] - h[k]))),
                                                 abs(float(-d[0] * s + d[1] * c)), abs(float(d[0] * c + d[1] * s)),
                                                 float(changing)))
-                times = np.arange(int(round(max(HORIZONS) / cfg.dt)) + 3) * cfg.dt
+                times = np.arange(int(round(max(horizons) / cfg.dt)) + 3) * cfg.dt
                 changing = []
                 for o in state.others:
                     index = o.target_lane_index or o.lane_index
@@ -93,7 +96,7 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tu
                     p = predict_idm(state, times, **kwargs)
                     preds[model] = {int(i): (p.xy[j], p.heading[j], changing[j])
                                     for j, i in enumerate(ids) if i is not None}
-                pending = [(t0, pr) for t0, pr in pending if t - t0 < max(HORIZONS) + 1e-6] + [(t, preds)]
+                pending = [(t0, pr) for t0, pr in pending if t - t0 < max(horizons) + 1e-6] + [(t, preds)]
                 res = driver.follow(planner.plan(state), cfg.replan_period_s)
                 if res.crashed or res.terminated or res.truncated:
                     break
@@ -102,11 +105,11 @@ def _errors(env_id: str, seeds: list[int], duration: float) -> dict[str, list[tu
     return rows
 
 
-def _summary(rows: list[tuple[float, ...]]) -> dict[str, Any]:
+def _summary(rows: list[tuple[float, ...]], horizons: tuple[float, ...] = HORIZONS) -> dict[str, Any]:
     a = np.array(rows, dtype=np.float64).reshape(-1, 6)
     out: dict[str, Any] = {}
     turning, changing = a[:, 1] >= TURNING, a[:, 5] > 0.5
-    for hz in HORIZONS:
+    for hz in horizons:
         for name, sel in (("turning", turning), ("changing_lanes", changing), ("other", ~turning & ~changing)):
             m = (np.abs(a[:, 0] - hz) < 1e-6) & sel
             if not np.any(m):
@@ -126,16 +129,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", default="intersection-v0")
     parser.add_argument("--seeds", default="0-11", help='"0-11", "12" (= 0-11) or "3,7,9"')
     parser.add_argument("--duration", type=float, default=13.0, help="seconds per episode at most")
+    parser.add_argument("--horizons", default=",".join(str(h) for h in HORIZONS),
+                        help='prediction horizons scored [s], e.g. "0.4,1.2,2.0,3.0"')
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    try:
+        horizons = tuple(float(h) for h in args.horizons.split(","))
+    except ValueError:
+        parser.error(f"--horizons: expected comma-separated seconds, got {args.horizons!r}")
+    if not horizons or min(horizons) <= 0.0:
+        parser.error(f"--horizons: every horizon must be positive, got {args.horizons!r}")
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
     from bench_closed_loop import parse_seeds
 
     t0 = time.perf_counter()
-    rows = _errors(args.env, parse_seeds(args.seeds), args.duration)
-    out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds,
-           **{model: _summary(r) for model, r in rows.items()},
+    rows = _errors(args.env, parse_seeds(args.seeds), args.duration, horizons)
+    out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds, "horizons_s": list(horizons),
+           **{model: _summary(r, horizons) for model, r in rows.items()},
            "wall_s": round(time.perf_counter() - t0, 1),
            "machine": {"python": platform.python_version(), "processor": platform.machine()}}
     if args.json:

@@ -583,14 +583,17 @@ MIN_SPEED = -40.0
 
 @numba.njit(cache=True)
 def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: NDArray[np.bool_], off: FloatArray,
-                   params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray, is_idm: NDArray[np.bool_],
-                   crashed: NDArray[np.bool_], n_q: int, step: float
+                   act: FloatArray, params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray,
+                   is_idm: NDArray[np.bool_], crashed: NDArray[np.bool_], n_q: int, step: float
                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled (covered through predict_idm)
     """Integrate IDM: travelled distance and speed (N + 1, n_q + 1) on the ``step`` grid; row N is the ego.
 
-    Every road user moves from the previous column's values (a simultaneous update), with the same floating-point
-    operations, in the same order, as the array version that this loop replaced (bit-identical predictions); it
-    saves the ~15 small-array calls per step that dominated the prediction's cost.
+    ``lead``, ``has``, ``off`` and ``act`` have one column per leader slot (own lane, target lane, next lane); a slot's
+    leader counts from the step at which the follower has travelled ``act`` (to half a car length before its lane's
+    end for the next lane's leader, -inf for the others). Every road user moves from the previous column's values (a
+    simultaneous update), with the same floating-point operations, in the same order, as the array version that this
+    loop replaced (bit-identical predictions); it saves the ~15 small-array calls per step that dominated the
+    prediction's cost.
     """
     n = v0.shape[0]
     step2 = step * step  # the array form's step**2: one correctly rounded product either way
@@ -608,8 +611,8 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
             v = speed[i, q - 1]
             free = a_c * (1.0 - (max(v, 0.0) / tgt[i]) ** delta)  # IDMVehicle.acceleration: max(speed, 0)
             inter = np.inf
-            for c in range(2):
-                if has[i, c]:
+            for c in range(lead.shape[1]):
+                if has[i, c] and dist[i, q - 1] >= act[i, c]:
                     j = lead[i, c]
                     gap = off[i, c] + dist[j, q - 1] - dist[i, q - 1]
                     if abs(gap) < 1e-9:
@@ -681,6 +684,58 @@ def _leaders(state: WorldState, kept: list[OtherVehicle], use_target: bool
     return leader, offset
 
 
+def _next_leaders(state: WorldState, kept: list[OtherVehicle]) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+    """Leader of each kept road user on the *next* lane of its route, seen once it gets there.
+
+    highway-env's IDM looks for its leader on its current lane only (:func:`_leaders`); when the vehicle
+    comes within half a car length of the lane's end and takes the next lane of its route as its target, a
+    slow car there (a queue on a junction's exit, the ego standing in the junction) becomes its leader at once,
+    and it brakes hard.
+    This finds that leader at time 0: the nearest road user (or the ego) on the next lane, as
+    ``AbstractLane.on_lane`` with margin 1 judges it, ahead of where the follower will enter it.
+
+    Returns
+    -------
+    leader : ndarray of int, shape (N,)
+        Index of the leader (``n`` for the ego, -1 for none).
+    offset : ndarray of shape (N,)
+        Distance leader − follower along the follower's path at time 0 [m].
+    switch : ndarray of shape (N,)
+        Distance the follower travels before it sees that leader [m] (inf where it has none).
+    """
+    network = state.road.network
+    n = len(kept)
+    pts = np.array([o.state[:2] for o in kept] + [state.ego[:2]], dtype=np.float64).reshape(n + 1, 2)
+    leader = np.full(n, -1, dtype=np.intp)
+    offset = np.full(n, np.inf)
+    switch = np.full(n, np.inf)
+    for i, o in enumerate(kept):
+        li = o.lane_index
+        if o.static or o.idm is None or li is None or o.crashed:
+            continue
+        li = (li[0], li[1], int(li[2]))
+        lane = network.get_lane(li)
+        s_i = float(lane_local(lane, o.state[:2])[0])
+        nxt = _next_lane(network, li, list(o.route) if o.route else None, lane.position(lane.length, 0.0))
+        if nxt is None:
+            continue
+        ahead_lane = network.get_lane(nxt)
+        s, r = lane_local(ahead_lane, pts)
+        s_in = float(lane_local(ahead_lane, lane.position(lane.length, 0.0))[0])
+        width = float(ahead_lane.width_at(0.0))
+        on = ((np.abs(r) <= width / 2 + 1.0) & (s >= s_in) & (s < ahead_lane.length + ahead_lane.VEHICLE_LENGTH))
+        on[i] = False
+        if np.any(on):
+            cand = np.flatnonzero(on)
+            j = int(cand[np.argmin(s[cand])])
+            leader[i] = j
+            # ControlledVehicle.follow_road switches its target lane half a car length before the end, and IDM
+            # then brakes for the leaders of both lanes
+            switch[i] = max(float(lane.length) - 0.5 * lane.VEHICLE_LENGTH - s_i, 0.0)
+            offset[i] = float(lane.length) - s_i + float(s[j]) - s_in
+    return leader, offset, switch
+
+
 def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, heading_cs: FloatArray,
               times: FloatArray) -> NDArray[np.bool_]:
     """Road users that highway-env's ``RegulatedRoad.enforce_road_rules`` will make yield to each other.
@@ -729,25 +784,26 @@ def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, he
 
 
 def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None = None,
-                tau_lateral: float | None = None, body: bool = True) -> Prediction:
+                tau_lateral: float | None = None, body: bool = True, next_leaders: bool = True) -> Prediction:
     """Interaction-aware prediction: every IDM road user follows its lane with highway-env's IDM.
 
-    Each IDM vehicle (``OtherVehicle.idm`` set) integrates highway-env's ``IDMVehicle.acceleration`` along
-    its lane (as :func:`predict_vehicle` follows it), with its own parameters and target speed (capped by the
-    lane's speed limit), behind the leader found at time 0 by :func:`_leaders` in its lane and, while it
-    changes lanes, in its target lane (the smaller acceleration, as ``IDMVehicle.act``); the leader moves by
-    its own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX``; speeds stop at 0,
-    except that an IDM vehicle closer to its leader than IDM's standstill gap backs up, as highway-env's do.
-    A crashed vehicle brakes with ``a = −v`` (highway-env's ``clip_actions``). On a ``RegulatedRoad`` the
-    road users that :func:`_yielders` finds in conflict yield (target speed 0), as the road's priority rules
-    make them; those already yielding have target speed 0 in the snapshot. Other road users keep their speed.
+    Each IDM vehicle (``OtherVehicle.idm`` set) integrates highway-env's ``IDMVehicle.acceleration`` along its lane (as
+    :func:`predict_vehicle` follows it), with its own parameters and target speed (capped by the lane's speed
+    limit), behind the leader found at time 0 by :func:`_leaders` in its lane and, while it changes lanes, in its
+    target lane, and, from half a car length before its lane's end, behind the leader that :func:`_next_leaders`
+    finds on the next lane of its route (the smallest acceleration, as ``IDMVehicle.act``); the leader moves by its
+    own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX``; speeds stop at 0, except
+    that an IDM vehicle closer to its leader than IDM's standstill gap backs up, as highway-env's do. A crashed
+    vehicle brakes with ``a = −v`` (highway-env's ``clip_actions``). On a ``RegulatedRoad`` the road users that
+    :func:`_yielders` finds in conflict yield (target speed 0), as the road's priority rules make them; those
+    already yielding have target speed 0 in the snapshot. Other road users keep their speed.
 
-    What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle
-    entering the lane, a leader on the next lane segment); the ego's own future motion (followers see it at
-    constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env
-    re-evaluates the rules twice a second); random behaviour parameters of other vehicle classes; in curves
-    (see :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length
-    a car gains riding inside a curve (up to 5 %).
+    What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle entering the
+    lane; on the next lane, the leader is the one there at time 0); the ego's own future motion (followers see it at
+    constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env re-evaluates
+    the rules twice a second); random behaviour parameters of other vehicle classes; in curves (see
+    :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length a car
+    gains riding inside a curve (up to 5 %).
 
     Parameters
     ----------
@@ -761,6 +817,9 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         See :func:`predict_vehicle` (None: highway-env's lane controller, at the snapshot's ``dt_sim``).
     body : bool
         See :func:`predict_vehicle` (False: mplib 0.4's centre-line course, for comparison).
+    next_leaders : bool
+        Brake behind the leader on the next lane of each road user's route (False: mplib 0.6.6's leaders, on
+        the current and target lane only, for comparison).
 
     Returns
     -------
@@ -794,16 +853,21 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         target = np.where(_yielders(state, kept, xy_cs, h_cs, times) & is_idm, 0.0, target)
     lead_a, off_a = _leaders(state, kept, use_target=False)
     lead_b, off_b = _leaders(state, kept, use_target=True)
-    lead = np.column_stack([lead_a, lead_b])  # (N, 2): own lane, target lane
+    if next_leaders:
+        lead_c, off_c, act_c = _next_leaders(state, kept)
+    else:
+        lead_c, off_c, act_c = np.full(n, -1, dtype=np.intp), np.full(n, np.inf), np.full(n, np.inf)
+    lead = np.column_stack([lead_a, lead_b, lead_c])  # (N, 3): own lane, target lane, next lane
     has = lead >= 0
     lead = np.where(has, lead, n)
-    off = np.where(has, np.column_stack([off_a, off_b]), 1.0)
+    off = np.where(has, np.column_stack([off_a, off_b, off_c]), 1.0)
+    act = np.column_stack([np.full(n, -np.inf), np.full(n, -np.inf), np.where(has[:, 2], act_c, np.inf)])
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     tgt = np.maximum(np.abs(target), 1e-9)
     # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: IDM's response to a leader is
     # smooth on that scale
     n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
-    dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, params, tgt, sqrt_ab,
+    dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, act, params, tgt, sqrt_ab,
                                      is_idm, crashed, n_q, IDM_STEP)
     j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
     w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
