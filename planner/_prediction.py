@@ -576,6 +576,7 @@ IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0,
 
 
 IDM_STEP = 0.25  # [s] integration step of the IDM prediction
+NEXT_LEADERS = 3  # most leaders on the next lane of a road user's route (:func:`_next_leaders`)
 #: [m/s] highway-env's ``Vehicle.MIN_SPEED``: its IDM vehicles reverse when closer to their leader than IDM's
 #: standstill gap (the interaction term outweighs the free term at v = 0), and the prediction lets them.
 MIN_SPEED = -40.0
@@ -583,14 +584,15 @@ MIN_SPEED = -40.0
 
 @numba.njit(cache=True)
 def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: NDArray[np.bool_], off: FloatArray,
-                   act: FloatArray, params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray,
+                   act: FloatArray, until: FloatArray, params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray,
                    is_idm: NDArray[np.bool_], crashed: NDArray[np.bool_], n_q: int, step: float
                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled (covered through predict_idm)
     """Integrate IDM: travelled distance and speed (N + 1, n_q + 1) on the ``step`` grid; row N is the ego.
 
-    ``lead``, ``has``, ``off`` and ``act`` have one column per leader slot (own lane, target lane, next lane); a slot's
-    leader counts from the step at which the follower has travelled ``act`` (to half a car length before its lane's
-    end for the next lane's leader, -inf for the others). Every road user moves from the previous column's values (a
+    ``lead``, ``has``, ``off``, ``act`` and ``until`` have one column per leader slot (own lane, target lane, next
+    lane); a slot's leader counts from the step at which the follower has travelled ``act`` (to half a car length
+    before its lane's end for the next lane's leader, -inf for the others) until time ``until`` (when that leader
+    leaves the lane; inf for the others). Every road user moves from the previous column's values (a
     simultaneous update), with the same floating-point operations, in the same order, as the array version that this
     loop replaced (bit-identical predictions); it saves the ~15 small-array calls per step that dominated the
     prediction's cost.
@@ -612,7 +614,7 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
             free = a_c * (1.0 - (max(v, 0.0) / tgt[i]) ** delta)  # IDMVehicle.acceleration: max(speed, 0)
             inter = np.inf
             for c in range(lead.shape[1]):
-                if has[i, c] and dist[i, q - 1] >= act[i, c]:
+                if has[i, c] and dist[i, q - 1] >= act[i, c] and (q - 1) * step < until[i, c]:
                     j = lead[i, c]
                     gap = off[i, c] + dist[j, q - 1] - dist[i, q - 1]
                     if abs(gap) < 1e-9:
@@ -684,31 +686,46 @@ def _leaders(state: WorldState, kept: list[OtherVehicle], use_target: bool
     return leader, offset
 
 
-def _next_leaders(state: WorldState, kept: list[OtherVehicle]) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
+                  ) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
     """Leader of each kept road user on the *next* lane of its route, seen once it gets there.
 
     highway-env's IDM looks for its leader on its current lane only (:func:`_leaders`); when the vehicle
     comes within half a car length of the lane's end and takes the next lane of its route as its target, a
-    slow car there (a queue on a junction's exit, the ego standing in the junction) becomes its leader at once,
-    and it brakes hard.
-    This finds that leader at time 0: the nearest road user (or the ego) on the next lane, as
-    ``AbstractLane.on_lane`` with margin 1 judges it, ahead of where the follower will enter it.
+    slow car there (a queue on a junction's exit, a car standing in the junction) becomes its leader at once,
+    and it brakes hard. Any road user on that lane counts, whatever its heading, as ``AbstractLane.on_lane``
+    with margin 1 judges it (at intersection-v0 seed 448 a left-turner braked in the junction, in the ego's path,
+    for an oncoming left-turner that had moved off across its arc).
+
+    The leaders are the ``NEXT_LEADERS`` nearest road users on the next lane, ahead of where the follower enters
+    it, that are still on it when the follower gets there (at constant speed): each one's lane-following
+    constant-speed prediction decides until when it stays on the lane, and it is the follower's leader only until
+    then (highway-env takes the nearest one at each frame: a car crossing the lane ahead of one standing on it
+    hides that one only while it is there). A car that turns off the
+    lane, or crosses it, soon stops being one (seed 499, found in testing: a car turning away from a straight-on
+    car's lane, taken for its leader for the whole horizon, had it brake for 4 s in the prediction, and the ego
+    entered the gap that this opened). The ego is never that leader: it is not predicted to stay on another road
+    user's lane (its left turn crosses the oncoming cars' lanes), and others are not predicted to yield to it.
 
     Returns
     -------
-    leader : ndarray of int, shape (N,)
-        Index of the leader (``n`` for the ego, -1 for none).
-    offset : ndarray of shape (N,)
+    leader : ndarray of int, shape (N, NEXT_LEADERS)
+        Index of each leader (-1 for none), nearest first.
+    offset : ndarray of shape (N, NEXT_LEADERS)
         Distance leader − follower along the follower's path at time 0 [m].
-    switch : ndarray of shape (N,)
-        Distance the follower travels before it sees that leader [m] (inf where it has none).
+    switch : ndarray of shape (N, NEXT_LEADERS)
+        Distance the follower travels before it sees the leaders [m] (inf where it has none).
+    until : ndarray of shape (N, NEXT_LEADERS)
+        Time from which each leader is no longer on the lane [s] (inf: past the horizon).
     """
     network = state.road.network
     n = len(kept)
-    pts = np.array([o.state[:2] for o in kept] + [state.ego[:2]], dtype=np.float64).reshape(n + 1, 2)
-    leader = np.full(n, -1, dtype=np.intp)
-    offset = np.full(n, np.inf)
-    switch = np.full(n, np.inf)
+    pts = np.array([o.state[:2] for o in kept], dtype=np.float64).reshape(n, 2)
+    leader = np.full((n, NEXT_LEADERS), -1, dtype=np.intp)
+    offset = np.full((n, NEXT_LEADERS), np.inf)
+    switch = np.full((n, NEXT_LEADERS), np.inf)
+    until = np.full((n, NEXT_LEADERS), np.inf)
+    paths: dict[int, FloatArray] = {}  # constant-speed positions of the candidates, computed once each
     for i, o in enumerate(kept):
         li = o.lane_index
         if o.static or o.idm is None or li is None or o.crashed:
@@ -722,18 +739,30 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle]) -> tuple[NDArray[
         ahead_lane = network.get_lane(nxt)
         s, r = lane_local(ahead_lane, pts)
         s_in = float(lane_local(ahead_lane, lane.position(lane.length, 0.0))[0])
-        width = float(ahead_lane.width_at(0.0))
-        on = ((np.abs(r) <= width / 2 + 1.0) & (s >= s_in) & (s < ahead_lane.length + ahead_lane.VEHICLE_LENGTH))
+        half = float(ahead_lane.width_at(0.0)) / 2 + 1.0
+        end = ahead_lane.length + ahead_lane.VEHICLE_LENGTH
+        on = (np.abs(r) <= half) & (s >= s_in) & (s < end)
         on[i] = False
-        if np.any(on):
-            cand = np.flatnonzero(on)
-            j = int(cand[np.argmin(s[cand])])
-            leader[i] = j
-            # ControlledVehicle.follow_road switches its target lane half a car length before the end, and IDM
-            # then brakes for the leaders of both lanes
-            switch[i] = max(float(lane.length) - 0.5 * lane.VEHICLE_LENGTH - s_i, 0.0)
-            offset[i] = float(lane.length) - s_i + float(s[j]) - s_in
-    return leader, offset, switch
+        if not np.any(on):
+            continue
+        # ControlledVehicle.follow_road switches its target lane half a car length before the end, and IDM then
+        # brakes for the leaders of both lanes
+        d_switch = max(float(lane.length) - 0.5 * lane.VEHICLE_LENGTH - s_i, 0.0)
+        t_switch = d_switch / max(float(o.state[3]), 0.1)
+        c = 0
+        for j in np.flatnonzero(on)[np.argsort(s[on], kind="stable")].tolist():
+            if j not in paths:
+                paths[j] = predict_vehicle(network, kept[j], times, body=False, dt_sim=state.dt_sim)[0]
+            s_j, r_j = lane_local(ahead_lane, paths[j])
+            off_lane = np.flatnonzero((np.abs(r_j) > half) | (s_j < -ahead_lane.VEHICLE_LENGTH) | (s_j >= end))
+            t_off = float(times[off_lane[0]]) if off_lane.size else np.inf
+            if t_off > t_switch:
+                leader[i, c], switch[i, c], until[i, c] = j, d_switch, t_off
+                offset[i, c] = float(lane.length) - s_i + float(s[j]) - s_in
+                c += 1
+                if c == NEXT_LEADERS:
+                    break
+    return leader, offset, switch, until
 
 
 def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, heading_cs: FloatArray,
@@ -854,21 +883,23 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     lead_a, off_a = _leaders(state, kept, use_target=False)
     lead_b, off_b = _leaders(state, kept, use_target=True)
     if next_leaders:
-        lead_c, off_c, act_c = _next_leaders(state, kept)
+        lead_c, off_c, act_c, until_c = _next_leaders(state, kept, times)
     else:
-        lead_c, off_c, act_c = np.full(n, -1, dtype=np.intp), np.full(n, np.inf), np.full(n, np.inf)
-    lead = np.column_stack([lead_a, lead_b, lead_c])  # (N, 3): own lane, target lane, next lane
+        lead_c = np.full((n, NEXT_LEADERS), -1, dtype=np.intp)
+        off_c = act_c = until_c = np.full((n, NEXT_LEADERS), np.inf)
+    lead = np.column_stack([lead_a, lead_b, lead_c])  # (N, 2 + NEXT_LEADERS): own lane, target lane, next lane
     has = lead >= 0
     lead = np.where(has, lead, n)
     off = np.where(has, np.column_stack([off_a, off_b, off_c]), 1.0)
-    act = np.column_stack([np.full(n, -np.inf), np.full(n, -np.inf), np.where(has[:, 2], act_c, np.inf)])
+    act = np.column_stack([np.full((n, 2), -np.inf), np.where(has[:, 2:], act_c, np.inf)])
+    until = np.column_stack([np.full((n, 2), np.inf), until_c])
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     tgt = np.maximum(np.abs(target), 1e-9)
     # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: IDM's response to a leader is
     # smooth on that scale
     n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
-    dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, act, params, tgt, sqrt_ab,
-                                     is_idm, crashed, n_q, IDM_STEP)
+    dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, act, until, params, tgt,
+                                     sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
     j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
     w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
     dist = dist_g[:n, j] * (1.0 - w) + dist_g[:n, j + 1] * w

@@ -461,17 +461,3 @@ def test_a_search_plan_that_ends_slower_does_not_replace_the_go_profile_at_a_jun
     assert not result.metrics["crashed"], result.metrics["crash"]
     assert result.metrics["arrived"] and result.metrics["emergency_plans"] == 0
 
-
-def test_a_crossing_car_that_will_brake_behind_its_exit_queue_keeps_the_gate_closed():
-    """intersection-v0 seed 448: the gate let the ego go 0.3 s ahead of a left-turner from the west, predicted at its
-    8.75 m/s. Once in the junction, that car saw the queue on its exit (highway-env's IDM looks for its leader on
-    its current lane only) and braked hard, in the ego's path; the ego stopped in the crossing, the two blocked
-    each other, and a right-turner from the ego's entry hit it. The prediction now brakes the car behind the
-    leader on its next lane from the moment highway-env would, the ego's go plan fails the search's check before
-    the line, and the ego waits there: no collision."""
-    from mplib import bundled_library
-    from sim import EpisodeRunner
-
-    result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(448)
-    assert not result.metrics["crashed"], result.metrics["crash"]
-    assert result.metrics["emergency_plans"] == 0

@@ -102,7 +102,7 @@ def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
     assert pred.speed_t[0, 1] == pytest.approx(20.0 + 0.25 * 3.0 * (1 - (20.0 / 30.0) ** 4))
 
 
-def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, params, tgt, sqrt_ab, is_idm, crashed, n_q, step):
+def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, until, params, tgt, sqrt_ab, is_idm, crashed, n_q, step):
     """The array form of the IDM integration (mplib 0.5's loop body), the reference of the compiled loop."""
     n = v0.shape[0]
     acc_max, a_c, _, d0, t_w, delta = (c[:, None] for c in params.T)
@@ -117,7 +117,8 @@ def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, params, tgt, sqrt_ab, 
         gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
         gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
         d_star = d0 + v * t_w + v * (v - speed_g[lead, q - 1]) / (2.0 * sqrt_ab)
-        inter = np.where(has & (dist_g[:n, q - 1:q] >= act), free - a_c * (d_star / gap) ** 2, np.inf)
+        live = has & (dist_g[:n, q - 1:q] >= act) & ((q - 1) * step < until)
+        inter = np.where(live, free - a_c * (d_star / gap) ** 2, np.inf)
         inter_min = inter.min(axis=1, keepdims=True)
         acc = np.minimum(np.maximum(np.minimum(free, inter_min), -acc_max), acc_max)
         acc = np.where(crashed[:, None], -v, np.where(is_idm[:, None], acc, 0.0))
@@ -145,11 +146,12 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     off = np.where(has, rng.uniform(-3.0, 60.0, (n, 3)), 1.0)
     # the next lane's leader counts once the follower has travelled to its lane's end
     act = np.column_stack([np.full((n, 2), -np.inf), rng.uniform(0.0, 40.0, n)])
+    until = np.column_stack([np.full((n, 2), np.inf), rng.uniform(0.0, 8.0, n)])  # ... while the leader is on it
     params = np.tile(np.array(IDM_DEFAULTS), (n, 1)) * rng.uniform(0.7, 1.3, (n, 6))
     tgt = np.maximum(rng.uniform(0.0, 35.0, n), 1e-9)
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     is_idm, crashed = rng.random(n) < 0.8, rng.random(n) < 0.1
-    args = (v0, 22.0, lead, has, off, act, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
+    args = (v0, 22.0, lead, has, off, act, until, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
     dist, speed = _integrate_idm(*args)
     ref_dist, ref_speed = _integrate_idm_arrays(*args)
     assert np.array_equal(dist, ref_dist) and np.array_equal(speed, ref_speed)
@@ -677,11 +679,11 @@ def test_a_car_changing_lanes_is_an_rss_leader_only_where_its_lane_change_takes_
 @pytest.mark.parametrize("gap_m", [12.0, 20.0])
 def test_a_car_brakes_for_a_stopped_car_on_the_next_lane_once_it_gets_there_as_highway_env_does(monkeypatch, gap_m):
     """highway-env's IDM looks for its leader on its current lane only: a car 20 m before its lane's end does not see a
-    car standing on the next lane of its route until it switches to that lane, then brakes hard. The prediction
-    kept it at its speed and drove it through the standing car (intersection-v0 seed 448: a left-turner about to
-    enter the junction, whose exit was queued; the ego's go plan then met it braking in the junction). Two straight
-    lane segments, highway-env's own simulation at 15 Hz as the reference (within 1 m over 4 s; mplib 0.6.6: 10 m
-    and more)."""
+    car standing on the next lane of its route until it takes that lane as its target, then brakes hard. The
+    prediction kept it at its speed and drove it into the standing car (on the roundabout's short ring lanes, the
+    longitudinal error p95 at 2.8 s of road users neither turning nor changing lanes was 3.9 m; 1.8 m with the next
+    lane's leaders). Two straight lane segments, highway-env's own simulation at 15 Hz as the reference (within 1 m
+    over 4 s; mplib 0.6.6: 10 m and more)."""
     from highway_env.road.lane import StraightLane
     from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.behavior import IDMVehicle
@@ -718,3 +720,57 @@ def test_a_car_brakes_for_a_stopped_car_on_the_next_lane_once_it_gets_there_as_h
     assert float(sim_x[-1]) < 100.0 + gap_m - 4.0  # highway-env's car stops behind the standing one
     np.testing.assert_allclose(pred.xy[i, :, 0], sim_x, atol=1.0)
     assert float(old.xy[i, -1, 0]) >= 100.0 + gap_m - 1e-6  # the current-lane leader alone drives it into the car
+
+
+def test_a_car_on_the_next_lane_that_turns_off_it_is_a_leader_only_while_it_is_there(monkeypatch):
+    """A car creeping onto a branch that leaves the next lane at 0.3 rad is on that lane (within its half width plus
+    1 m) for its first 1.5 s: highway-env's car brakes for it once it takes the next lane as its target, then drives
+    on. Taking it for the leader over the whole horizon would hold the follower behind a 1.5 m/s car for 4 s; its
+    constant-speed prediction bounds the time it is one (``_next_leaders``' ``until``)."""
+    from highway_env.road.lane import StraightLane
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    import planner._prediction as prediction_module
+    from planner._prediction import IDM_DEFAULTS
+
+    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
+                            "DELTA"), IDM_DEFAULTS, strict=True):
+        monkeypatch.setattr(IDMVehicle, name, value)
+    ang = 0.3
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0.0, 0.0], [100.0, 0.0], speed_limit=10.0))
+    net.add_lane("b", "c", StraightLane([100.0, 0.0], [300.0, 0.0], speed_limit=10.0))
+    net.add_lane("b", "d", StraightLane([100.0, 0.0], [100.0 + 200.0 * np.cos(ang), 200.0 * np.sin(ang)],
+                                        speed_limit=10.0))
+    road = Road(network=net, np_random=np.random.default_rng(0))
+    ego = IDMVehicle(road, [5.0, 0.0], 0.0, 0.0, target_speed=0.0)
+    car = IDMVehicle(road, [92.0, 0.0], 0.0, 10.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
+    turner = IDMVehicle(road, net.get_lane(("b", "d", 0)).position(8.0, 0.0), ang, 1.5, target_speed=1.5,
+                        route=[("b", "d", 0)])
+    for v in (ego, car, turner):
+        v.enable_lane_change = False
+    road.vehicles = [ego, car, turner]
+    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
+    times = np.arange(0.0, 4.01, 0.1)
+    i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - 92.0) < 1e-6)
+    pred = predict_idm(state, times)
+    old = predict_idm(state, times, next_leaders=False)
+    found = prediction_module._next_leaders
+
+    def unbounded(*args):
+        leader, offset, switch, until = found(*args)
+        return leader, offset, switch, np.full_like(until, np.inf)
+
+    monkeypatch.setattr(prediction_module, "_next_leaders", unbounded)
+    held = predict_idm(state, times)
+    track = [car.position[0]]
+    for _ in range(60):
+        road.act()
+        road.step(1 / 15)
+        track.append(car.position[0])
+    sim_x = np.interp(times, np.arange(61) / 15, np.array(track))
+    assert np.max(np.abs(pred.xy[i, :, 0] - sim_x)) < 2.5
+    assert float(np.min(pred.speed_t[i])) < 7.0 and float(pred.speed_t[i, -1]) > 9.0  # brakes, then drives on
+    assert np.max(np.abs(old.xy[i, :, 0] - sim_x)) > 5.0  # no braking at all
+    assert np.max(np.abs(held.xy[i, :, 0] - sim_x)) > 5.0  # held behind the turner for the whole horizon
