@@ -138,12 +138,14 @@ class Primitive:
         kwargs.setdefault("shape_factors", np.zeros((0, 2, n_basis + 1)))
         for name in ("v_init_mean", "v_init_std", "duration_mean", "duration_std", "duration_min",
                      "duration_max", "n_segments"):
-            kwargs[name] = float(kwargs[name])
+            try:
+                kwargs[name] = float(kwargs[name])
+            except (TypeError, ValueError):
+                raise ValueError(f"'{name}' = {json.dumps(kwargs[name])} is not a number") from None
+        for name, value in kwargs.items():  # a JSON null in a number field loads as nan
+            if name != "description" and not np.all(np.isfinite(np.asarray(value, dtype=float))):
+                raise ValueError(f"'{name}' holds a null or non-finite value")
         prim = cls(**kwargs)
-        numbers = np.concatenate([prim.weights.ravel(), prim.goal_min, prim.goal_max,
-                                  [prim.duration_min, prim.duration_max], prim.shape_factors.ravel()])
-        if not np.all(np.isfinite(numbers)):
-            raise ValueError("non-finite values")
         if not (0 < prim.duration_min <= prim.duration_max):
             raise ValueError(f"duration range [{prim.duration_min}, {prim.duration_max}] is not positive")
         return prim

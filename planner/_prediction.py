@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from mplib import wrap_angle
 from planner._collision import boxes_overlap
 from planner._road import _next_lane, lane_heading, lane_local, lane_position
-from planner._world import OtherVehicle, WorldState
+from planner._world import LaneIndex, OtherVehicle, WorldState
 
 __all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle"]
 
@@ -726,6 +726,8 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
     switch = np.full((n, NEXT_LEADERS), np.inf)
     until = np.full((n, NEXT_LEADERS), np.inf)
     paths: dict[int, FloatArray] = {}  # constant-speed positions of the candidates, computed once each
+    horizon = float(times[-1])
+    next_of: dict[tuple, LaneIndex | None] = {}
     for i, o in enumerate(kept):
         li = o.lane_index
         if o.static or o.idm is None or li is None or o.crashed:
@@ -733,7 +735,15 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
         li = (li[0], li[1], int(li[2]))
         lane = network.get_lane(li)
         s_i = float(lane_local(lane, o.state[:2])[0])
-        nxt = _next_lane(network, li, list(o.route) if o.route else None, lane.position(lane.length, 0.0))
+        # ControlledVehicle.follow_road switches its target lane half a car length before the end, and IDM then
+        # brakes for the leaders of both lanes
+        d_switch = max(float(lane.length) - 0.5 * lane.VEHICLE_LENGTH - s_i, 0.0)
+        if d_switch > max(float(o.state[3]), float(o.target_speed or 0.0)) * horizon:
+            continue  # it does not get there within the horizon (most road users on a long lane)
+        key = (li, tuple(o.route) if o.route else None)
+        if key not in next_of:  # road users on one lane with one route share it (exit-v0: most of them)
+            next_of[key] = _next_lane(network, li, list(o.route) if o.route else None, lane.position(lane.length, 0.0))
+        nxt = next_of[key]
         if nxt is None:
             continue
         ahead_lane = network.get_lane(nxt)
@@ -745,17 +755,22 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
         on[i] = False
         if not np.any(on):
             continue
-        # ControlledVehicle.follow_road switches its target lane half a car length before the end, and IDM then
-        # brakes for the leaders of both lanes
-        d_switch = max(float(lane.length) - 0.5 * lane.VEHICLE_LENGTH - s_i, 0.0)
         t_switch = d_switch / max(float(o.state[3]), 0.1)
         c = 0
         for j in np.flatnonzero(on)[np.argsort(s[on], kind="stable")].tolist():
-            if j not in paths:
-                paths[j] = predict_vehicle(network, kept[j], times, body=False, dt_sim=state.dt_sim)[0]
-            s_j, r_j = lane_local(ahead_lane, paths[j])
-            off_lane = np.flatnonzero((np.abs(r_j) > half) | (s_j < -ahead_lane.VEHICLE_LENGTH) | (s_j >= end))
-            t_off = float(times[off_lane[0]]) if off_lane.size else np.inf
+            other = kept[j]
+            own = other.lane_index is not None and (other.lane_index[0], other.lane_index[1], int(other.lane_index[2]))
+            v_j = float(other.state[3])
+            if own == nxt and (other.target_lane_index or other.lane_index) == other.lane_index and v_j >= 0.0:
+                # it drives along that lane and keeps to it: on it until it passes the end (on the times' grid)
+                k_off = int(np.searchsorted(float(s[j]) + v_j * times, end))
+                t_off = float(times[k_off]) if k_off < times.shape[0] else np.inf
+            else:
+                if j not in paths:
+                    paths[j] = predict_vehicle(network, other, times, body=False, dt_sim=state.dt_sim)[0]
+                s_j, r_j = lane_local(ahead_lane, paths[j])
+                off_lane = np.flatnonzero((np.abs(r_j) > half) | (s_j < -ahead_lane.VEHICLE_LENGTH) | (s_j >= end))
+                t_off = float(times[off_lane[0]]) if off_lane.size else np.inf
             if t_off > t_switch:
                 leader[i, c], switch[i, c], until[i, c] = j, d_switch, t_off
                 offset[i, c] = float(lane.length) - s_i + float(s[j]) - s_in

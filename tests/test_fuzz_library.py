@@ -82,6 +82,10 @@ CASES = {
     "speed 1e4": ((("primitives", 6, "v_init_mean"), 1e4), "v_init_mean"),
     "boolean dt": ((("dt",), True), "dt"),
     "huge unknown field": ((("primitives", 0, "new_field_of_v3"), [1.0, 1e12]), "new_field_of_v3"),
+    # JSON null inside a number field loaded as nan and failed later, in a rollout, without the file's name (found by
+    # the hypothesis test below)
+    "null in yd0_mean": ((("primitives", 3, "yd0_mean", 1), None), "yd0_mean"),
+    "null v_init_std": ((("primitives", 3, "v_init_std"), None), "v_init_std"),
 }
 
 
