@@ -22,6 +22,9 @@ Usage::
 
     python benchmarks/bench_prediction.py --env intersection-v0 --seeds 0-11 --json
     python benchmarks/bench_prediction.py --env highway-fast-v0 --seeds 0-11 --duration 30 --json
+    python benchmarks/bench_prediction.py --env roundabout-v0 --seeds 0-23 --duration 11 --horizons 0.4,1.2,2.0,2.8
+
+Horizons are multiples of the planner's 0.4 s replanning period (predictions are scored at later decisions).
 """
 
 from __future__ import annotations
@@ -139,6 +142,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--horizons: expected comma-separated seconds, got {args.horizons!r}")
     if not horizons or min(horizons) <= 0.0:
         parser.error(f"--horizons: every horizon must be positive, got {args.horizons!r}")
+    from planner import PlannerConfig
+
+    period = PlannerConfig.for_env(args.env).replan_period_s
+    off_grid = [h for h in horizons if abs(h / period - round(h / period)) > 1e-6]
+    if off_grid:  # scored at later decisions only: such a horizon would get no samples
+        parser.error(f"--horizons: {off_grid} not a multiple of the {period} s replanning period")
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
     from bench_closed_loop import parse_seeds
