@@ -577,6 +577,7 @@ IDM_DEFAULTS: tuple[float, float, float, float, float, float] = (6.0, 3.0, -5.0,
 
 IDM_STEP = 0.25  # [s] integration step of the IDM prediction
 NEXT_LEADERS = 3  # most leaders on the next lane of a road user's route (:func:`_next_leaders`)
+YIELD_REACH = 2.0  # [m] a car standing in a junction this much beyond a lane's on_lane margin counts as on it
 #: [m/s] highway-env's ``Vehicle.MIN_SPEED``: its IDM vehicles reverse when closer to their leader than IDM's
 #: standstill gap (the interaction term outweighs the free term at v = 0), and the prediction lets them.
 MIN_SPEED = -40.0
@@ -694,8 +695,7 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
     comes within half a car length of the lane's end and takes the next lane of its route as its target, a
     slow car there (a queue on a junction's exit, a car standing in the junction) becomes its leader at once,
     and it brakes hard. Any road user on that lane counts, whatever its heading, as ``AbstractLane.on_lane``
-    with margin 1 judges it (at intersection-v0 seed 448 a left-turner braked in the junction, in the ego's path,
-    for an oncoming left-turner that had moved off across its arc).
+    with margin 1 judges it.
 
     The leaders are the ``NEXT_LEADERS`` nearest road users on the next lane, ahead of where the follower enters
     it, that are still on it when the follower gets there (at constant speed): each one's lane-following
@@ -706,6 +706,12 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
     car's lane, taken for its leader for the whole horizon, had it brake for 4 s in the prediction, and the ego
     entered the gap that this opened). The ego is never that leader: it is not predicted to stay on another road
     user's lane (its left turn crosses the oncoming cars' lanes), and others are not predicted to yield to it.
+
+    On a ``RegulatedRoad``, a road user standing on a junction's inner lane (yielding) counts as on the next lane
+    up to ``YIELD_REACH`` beyond the on-lane margin, for the whole horizon: highway-env re-decides yielding twice a
+    second and releases a standing car at once, which then creeps on. At intersection-v0 seed 448 an oncoming
+    left-turner stood yielding 3.2 m off a left-turner's arc (0.2 m outside the margin), moved off onto it 1 s
+    after the ego went, and the left-turner braked there, in the ego's path.
 
     Returns
     -------
@@ -725,6 +731,13 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
     offset = np.full((n, NEXT_LEADERS), np.inf)
     switch = np.full((n, NEXT_LEADERS), np.inf)
     until = np.full((n, NEXT_LEADERS), np.inf)
+    from highway_env.road.regulation import RegulatedRoad
+
+    # road users standing on a junction's inner lane are yielding there (RegulatedRoad only); highway-env re-decides
+    # that twice a second, and a standing one is released at once and creeps on
+    standing = np.array([isinstance(state.road, RegulatedRoad) and not o.static and abs(float(o.state[3])) < 0.5
+                         and o.lane_index is not None and len(network.graph.get(o.lane_index[0], {})) >= 2
+                         for o in kept], dtype=bool)
     paths: dict[int, FloatArray] = {}  # constant-speed positions of the candidates, computed once each
     horizon = float(times[-1])
     next_of: dict[tuple, LaneIndex | None] = {}
@@ -751,7 +764,8 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
         s_in = float(lane_local(ahead_lane, lane.position(lane.length, 0.0))[0])
         half = float(ahead_lane.width_at(0.0)) / 2 + 1.0
         end = ahead_lane.length + ahead_lane.VEHICLE_LENGTH
-        on = (np.abs(r) <= half) & (s >= s_in) & (s < end)
+        near = standing & (np.abs(r) <= half + YIELD_REACH) & (s >= s_in) & (s < end)
+        on = ((np.abs(r) <= half) & (s >= s_in) & (s < end)) | near
         on[i] = False
         if not np.any(on):
             continue
@@ -761,7 +775,9 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
             other = kept[j]
             own = other.lane_index is not None and (other.lane_index[0], other.lane_index[1], int(other.lane_index[2]))
             v_j = float(other.state[3])
-            if own == nxt and (other.target_lane_index or other.lane_index) == other.lane_index and v_j >= 0.0:
+            if near[j]:
+                t_off = np.inf  # it stays there, or moves off onto the lane
+            elif own == nxt and (other.target_lane_index or other.lane_index) == other.lane_index and v_j >= 0.0:
                 # it drives along that lane and keeps to it: on it until it passes the end (on the times' grid)
                 k_off = int(np.searchsorted(float(s[j]) + v_j * times, end))
                 t_off = float(times[k_off]) if k_off < times.shape[0] else np.inf

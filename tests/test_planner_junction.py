@@ -461,3 +461,53 @@ def test_a_search_plan_that_ends_slower_does_not_replace_the_go_profile_at_a_jun
     assert not result.metrics["crashed"], result.metrics["crash"]
     assert result.metrics["arrived"] and result.metrics["emergency_plans"] == 0
 
+
+
+@pytest.mark.parametrize("yielder_speed, brakes", [(0.0, True), (6.0, False)])
+def test_a_car_yielding_beside_the_next_lane_is_a_leader_there(yielder_speed, brakes):
+    """intersection-v0 seed 448: an oncoming left-turner stood yielding in the junction 3.2 m off a left-turner's
+    arc, just outside highway-env's on-lane margin (half the width plus 1 m). highway-env re-decides yielding twice a
+    second; it was released, moved onto the arc, and the left-turner braked there, in the ego's path. A road user
+    standing on a junction's inner lane within ``YIELD_REACH`` of the margin now counts as on that lane, for the
+    whole horizon. The same car driving through (6 m/s) is not on the lane and brakes nobody."""
+    from planner._prediction import IDM_DEFAULTS, YIELD_REACH, predict_idm
+
+    env, state = _intersection_state()
+    net = state.road.network
+    approach, arc = ("o1", "ir1", 0), ("ir1", "il2", 0)
+    lane = net.get_lane(approach)
+    xy = lane.position(lane.length - 6.0, 0.0)
+    follower = OtherVehicle(state=np.array([xy[0], xy[1], lane.heading_at(lane.length - 6.0), 8.75]), length=5.0,
+                            width=2.0, lane_index=approach, target_lane_index=approach,
+                            route=[approach, arc, ("il2", "o2", 0)], target_speed=10.0, idm=IDM_DEFAULTS)
+    arc_lane = net.get_lane(arc)
+    # beside the arc, 3.2 m off its centre line, on the oncoming left turn
+    s_y, _ = arc_lane.local_coordinates(np.array([-1.6, -8.0]))
+    off = arc_lane.position(s_y, 0.0) - np.array([-1.6, -8.0])
+    assert 0.5 * arc_lane.width_at(s_y) + 1.0 < float(np.hypot(*off)) < 0.5 * arc_lane.width_at(s_y) + 1.0 + YIELD_REACH
+    yielder = OtherVehicle(state=np.array([-1.6, -8.0, 1.48, yielder_speed]), length=5.0, width=2.0,
+                           lane_index=("ir2", "il3", 0), target_lane_index=("ir2", "il3", 0),
+                           route=[("ir2", "il3", 0), ("il3", "o3", 0)], target_speed=0.0 if brakes else 10.0,
+                           idm=IDM_DEFAULTS)
+    st = dataclasses.replace(state, others=[follower, yielder])
+    times = np.arange(0.0, 4.01, 0.1)
+    pred = predict_idm(st, times)
+    free = predict_idm(st, times, next_leaders=False)
+    assert float(np.min(free.speed_t[0])) > 8.7  # the current lane's leaders alone: it drives on
+    if brakes:
+        assert float(np.min(pred.speed_t[0])) < 4.0  # it stops for the yielding car once it takes the arc
+    else:
+        np.testing.assert_allclose(pred.speed_t[0], free.speed_t[0])
+    env.close()
+
+
+def test_intersection_seed_448_waits_for_the_car_that_brakes_behind_a_yield_release():
+    """intersection-v0 seed 448: the ego went 0.3 s behind a left-turner from the west, which then braked in the
+    junction for an oncoming left-turner released from yielding beside its arc; the ego stopped in the crossing and
+    was hit from its own entry. With the yielding car counted on the arc, the ego waits at its line."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(448)
+    assert not result.metrics["crashed"], result.metrics["crash"]
+    assert result.metrics["emergency_plans"] == 0
