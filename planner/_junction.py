@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 
 from planner._collision import boxes_overlap
 from planner._prediction import predict_vehicle
-from planner._road import ReferencePath
+from planner._road import ReferencePath, inside_junction
 from planner._world import OtherVehicle, WorldState
 
 __all__ = ["JunctionGate", "junction_span", "junction_gate", "cap_at_stop_line"]
@@ -126,18 +126,13 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
     return t, s, v
 
 
-def _inside_junction(network: RoadNetwork, lane_index: tuple | None) -> bool:
-    """Whether a lane is one of a junction's inner lanes (its start node branches to two or more nodes)."""
-    return lane_index is not None and len(network.graph.get(lane_index[0], {})) >= 2
-
-
 def _first_junction(network: RoadNetwork, lane_indices: list) -> tuple[int, int] | None:
     """Return the slice ``(start, stop)`` of ``lane_indices`` that is the first run of junction lanes, or None."""
-    start = next((k for k, li in enumerate(lane_indices) if _inside_junction(network, li)), None)
+    start = next((k for k, li in enumerate(lane_indices) if inside_junction(network, li)), None)
     if start is None:
         return None
     stop = start + 1
-    while stop < len(lane_indices) and _inside_junction(network, lane_indices[stop]):
+    while stop < len(lane_indices) and inside_junction(network, lane_indices[stop]):
         stop += 1
     return start, stop
 
@@ -178,7 +173,7 @@ def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel:
         gap = merge_gap_s if _merges_into(other.route, other.lane_index, exit_road) else gap_s
         return [(o_xy, o_h, v_o * gap)]
     stay = (np.broadcast_to(other.state[:2], (t.shape[0], 2)), np.full(t.shape, float(other.state[2])), 0.0)
-    if other.static or not _inside_junction(network, other.lane_index):
+    if other.static or not inside_junction(network, other.lane_index):
         return [stay]
     v_max = max(float(network.get_lane(other.lane_index).speed_limit or 10.0), 1.0)
     v_start = max(v_o, 0.0)

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from mplib import wrap_angle
 from planner._collision import boxes_overlap
-from planner._road import _next_lane, lane_heading, lane_local, lane_position
+from planner._road import _next_lane, inside_junction, lane_heading, lane_local, lane_position
 from planner._world import LaneIndex, OtherVehicle, WorldState
 
 __all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle"]
@@ -735,9 +735,9 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
 
     # road users standing on a junction's inner lane are yielding there (RegulatedRoad only); highway-env re-decides
     # that twice a second, and a standing one is released at once and creeps on
-    standing = np.array([isinstance(state.road, RegulatedRoad) and not o.static and abs(float(o.state[3])) < 0.5
-                         and o.lane_index is not None and len(network.graph.get(o.lane_index[0], {})) >= 2
-                         for o in kept], dtype=bool)
+    regulated = isinstance(state.road, RegulatedRoad)
+    standing = np.array([regulated and not o.static and abs(float(o.state[3])) < 0.5
+                         and inside_junction(network, o.lane_index) for o in kept], dtype=bool)
     paths: dict[int, FloatArray] = {}  # constant-speed positions of the candidates, computed once each
     horizon = float(times[-1])
     next_of: dict[tuple, LaneIndex | None] = {}
@@ -922,7 +922,7 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     has = lead >= 0
     lead = np.where(has, lead, n)
     off = np.where(has, np.column_stack([off_a, off_b, off_c]), 1.0)
-    act = np.column_stack([np.full((n, 2), -np.inf), np.where(has[:, 2:], act_c, np.inf)])
+    act = np.column_stack([np.full((n, 2), -np.inf), act_c])  # inf where a slot has no leader
     until = np.column_stack([np.full((n, 2), np.inf), until_c])
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     tgt = np.maximum(np.abs(target), 1e-9)

@@ -41,6 +41,7 @@ __all__ = [
     "route_lane_chain",
     "lane_table",
     "nearest_lane",
+    "inside_junction",
 ]
 
 LaneIndex = tuple[str, str, int]
@@ -526,6 +527,11 @@ def _project(xy: FloatArray, pts: FloatArray, s: FloatArray) -> tuple[FloatArray
                 best_s[p] = s[cand] + u * (s[cand + 1] - s[cand])
                 best_lat[p] = (1.0 if cross >= 0 else -1.0) * dist
     return best_s, best_lat
+
+
+def inside_junction(network: RoadNetwork, lane_index: tuple | None) -> bool:
+    """Whether a lane is one of a junction's inner lanes (its start node branches to two or more nodes)."""
+    return lane_index is not None and len(network.graph.get(lane_index[0], {})) >= 2
 
 
 def _next_lane(network: RoadNetwork, index: LaneIndex, route: list[LaneIndex] | None,

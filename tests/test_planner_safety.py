@@ -161,9 +161,9 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     assert np.all(speed[:-1][~(is_idm & ~crashed)] >= 0.0)
 
 
-def _highway_with_idm_defaults(monkeypatch, env_id: str = "highway-fast-v0"):
-    """A highway env with highway-env's own IDM values on the class (intersection-v0, built by other tests of this
-    process, overwrites them), the ego stopped far behind, and its lane 1; the caller fills ``road.vehicles``."""
+def _use_idm_defaults(monkeypatch) -> None:
+    """Put highway-env's own IDM values on the class (intersection-v0, built by other tests of this process,
+    overwrites them)."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     from planner._prediction import IDM_DEFAULTS
@@ -171,6 +171,12 @@ def _highway_with_idm_defaults(monkeypatch, env_id: str = "highway-fast-v0"):
     for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
                             "DELTA"), IDM_DEFAULTS, strict=True):
         monkeypatch.setattr(IDMVehicle, name, value)
+
+
+def _highway_with_idm_defaults(monkeypatch, env_id: str = "highway-fast-v0"):
+    """A highway env with highway-env's own IDM values on the class, the ego stopped far behind, and its lane 1; the
+    caller fills ``road.vehicles``."""
+    _use_idm_defaults(monkeypatch)
     env = gym.make(env_id)
     env.reset(seed=0)
     road = env.unwrapped.road
@@ -676,6 +682,44 @@ def test_a_car_changing_lanes_is_an_rss_leader_only_where_its_lane_change_takes_
         assert speed_2s > 28.0
 
 
+def _two_lane_segments(branch: float | None = None):
+    """Lane a -> b (0..100 m) and its continuation b -> c (to 300 m), both at 10 m/s, and, for ``branch`` [rad], a lane
+    b -> d leaving b at that angle; the ego stands far behind at x = 5 m. Returns the network, the road and the ego."""
+    from highway_env.road.lane import StraightLane
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    net = RoadNetwork()
+    net.add_lane("a", "b", StraightLane([0.0, 0.0], [100.0, 0.0], speed_limit=10.0))
+    net.add_lane("b", "c", StraightLane([100.0, 0.0], [300.0, 0.0], speed_limit=10.0))
+    if branch is not None:
+        net.add_lane("b", "d", StraightLane([100.0, 0.0], [100.0 + 200.0 * np.cos(branch), 200.0 * np.sin(branch)],
+                                            speed_limit=10.0))
+    road = Road(network=net, np_random=np.random.default_rng(0))
+    return net, road, IDMVehicle(road, [5.0, 0.0], 0.0, 0.0, target_speed=0.0)
+
+
+def _next_lane_scene(road, ego, car, other):
+    """Put the three vehicles on the road (no lane changes); the snapshot, the 4 s prediction grid and ``car``'s row."""
+    for v in (ego, car, other):
+        v.enable_lane_change = False
+    road.vehicles = [ego, car, other]
+    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
+    i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - float(car.position[0])) < 1e-6)
+    return state, np.arange(0.0, 4.01, 0.1), i
+
+
+def _simulated_x(road, car, times: np.ndarray) -> np.ndarray:
+    """``car``'s x in highway-env's own simulation of the whole road at 15 Hz, at ``times``."""
+    frames = int(round(float(times[-1]) * 15))
+    track = [car.position[0]]
+    for _ in range(frames):
+        road.act()
+        road.step(1 / 15)
+        track.append(car.position[0])
+    return np.interp(times, np.arange(frames + 1) / 15, np.array(track))
+
+
 @pytest.mark.parametrize("gap_m", [12.0, 20.0])
 def test_a_car_brakes_for_a_stopped_car_on_the_next_lane_once_it_gets_there_as_highway_env_does(monkeypatch, gap_m):
     """highway-env's IDM looks for its leader on its current lane only: a car 20 m before its lane's end does not see a
@@ -684,36 +728,16 @@ def test_a_car_brakes_for_a_stopped_car_on_the_next_lane_once_it_gets_there_as_h
     longitudinal error p95 at 2.8 s of road users neither turning nor changing lanes was 3.9 m; 1.8 m with the next
     lane's leaders). Two straight lane segments, highway-env's own simulation at 15 Hz as the reference (within 1 m
     over 4 s; mplib 0.6.6: 10 m and more)."""
-    from highway_env.road.lane import StraightLane
-    from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.behavior import IDMVehicle
 
-    from planner._prediction import IDM_DEFAULTS
-
-    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
-                            "DELTA"), IDM_DEFAULTS, strict=True):
-        monkeypatch.setattr(IDMVehicle, name, value)
-    net = RoadNetwork()
-    net.add_lane("a", "b", StraightLane([0.0, 0.0], [100.0, 0.0], speed_limit=10.0))
-    net.add_lane("b", "c", StraightLane([100.0, 0.0], [300.0, 0.0], speed_limit=10.0))
-    road = Road(network=net, np_random=np.random.default_rng(0))
-    ego = IDMVehicle(road, [5.0, 0.0], 0.0, 0.0, target_speed=0.0)  # far behind, standing
+    _use_idm_defaults(monkeypatch)
+    net, road, ego = _two_lane_segments()
     car = IDMVehicle(road, [80.0, 0.0], 0.0, 10.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
     stopped = IDMVehicle(road, [100.0 + gap_m, 0.0], 0.0, 0.0, target_speed=0.0, route=[("b", "c", 0)])
-    for v in (ego, car, stopped):
-        v.enable_lane_change = False
-    road.vehicles = [ego, car, stopped]
-    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
-    times = np.arange(0.0, 4.01, 0.1)
-    i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - 80.0) < 1e-6)
+    state, times, i = _next_lane_scene(road, ego, car, stopped)
     pred = predict_idm(state, times)
     old = predict_idm(state, times, next_leaders=False)
-    track = [car.position[0]]
-    for _ in range(60):
-        road.act()
-        road.step(1 / 15)
-        track.append(car.position[0])
-    sim_x = np.interp(times, np.arange(61) / 15, np.array(track))
+    sim_x = _simulated_x(road, car, times)
     # it brakes only once it takes the next lane as its target (2.5 m before the end): until then, both
     # predictions are its free run
     np.testing.assert_allclose(pred.xy[i, times <= 1.7, 0], old.xy[i, times <= 1.7, 0], atol=1e-9)
@@ -727,33 +751,17 @@ def test_a_car_on_the_next_lane_that_turns_off_it_is_a_leader_only_while_it_is_t
     1 m) for its first 1.5 s: highway-env's car brakes for it once it takes the next lane as its target, then drives
     on. Taking it for the leader over the whole horizon would hold the follower behind a 1.5 m/s car for 4 s; its
     constant-speed prediction bounds the time it is one (``_next_leaders``' ``until``)."""
-    from highway_env.road.lane import StraightLane
-    from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.behavior import IDMVehicle
 
     import planner._prediction as prediction_module
-    from planner._prediction import IDM_DEFAULTS
 
-    for name, value in zip(("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED",
-                            "DELTA"), IDM_DEFAULTS, strict=True):
-        monkeypatch.setattr(IDMVehicle, name, value)
+    _use_idm_defaults(monkeypatch)
     ang = 0.3
-    net = RoadNetwork()
-    net.add_lane("a", "b", StraightLane([0.0, 0.0], [100.0, 0.0], speed_limit=10.0))
-    net.add_lane("b", "c", StraightLane([100.0, 0.0], [300.0, 0.0], speed_limit=10.0))
-    net.add_lane("b", "d", StraightLane([100.0, 0.0], [100.0 + 200.0 * np.cos(ang), 200.0 * np.sin(ang)],
-                                        speed_limit=10.0))
-    road = Road(network=net, np_random=np.random.default_rng(0))
-    ego = IDMVehicle(road, [5.0, 0.0], 0.0, 0.0, target_speed=0.0)
+    net, road, ego = _two_lane_segments(branch=ang)
     car = IDMVehicle(road, [92.0, 0.0], 0.0, 10.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
     turner = IDMVehicle(road, net.get_lane(("b", "d", 0)).position(8.0, 0.0), ang, 1.5, target_speed=1.5,
                         route=[("b", "d", 0)])
-    for v in (ego, car, turner):
-        v.enable_lane_change = False
-    road.vehicles = [ego, car, turner]
-    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
-    times = np.arange(0.0, 4.01, 0.1)
-    i = next(k for k, o in enumerate(state.others) if abs(float(o.state[0]) - 92.0) < 1e-6)
+    state, times, i = _next_lane_scene(road, ego, car, turner)
     pred = predict_idm(state, times)
     old = predict_idm(state, times, next_leaders=False)
     found = prediction_module._next_leaders
@@ -764,12 +772,7 @@ def test_a_car_on_the_next_lane_that_turns_off_it_is_a_leader_only_while_it_is_t
 
     monkeypatch.setattr(prediction_module, "_next_leaders", unbounded)
     held = predict_idm(state, times)
-    track = [car.position[0]]
-    for _ in range(60):
-        road.act()
-        road.step(1 / 15)
-        track.append(car.position[0])
-    sim_x = np.interp(times, np.arange(61) / 15, np.array(track))
+    sim_x = _simulated_x(road, car, times)
     assert np.max(np.abs(pred.xy[i, :, 0] - sim_x)) < 2.5
     assert float(np.min(pred.speed_t[i])) < 7.0 and float(pred.speed_t[i, -1]) > 9.0  # brakes, then drives on
     assert np.max(np.abs(old.xy[i, :, 0] - sim_x)) > 5.0  # no braking at all
