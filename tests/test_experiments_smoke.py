@@ -180,3 +180,92 @@ def test_bench_prediction_scores_the_controller_model_against_the_centre_line() 
         assert model[key]["n"] >= 5
         assert model[key]["heading_p50_rad"] < 0.7 * centre[key]["heading_p50_rad"]
         assert model[key]["lateral_p95_m"] < centre[key]["lateral_p95_m"]
+
+
+def test_bench_junction_headroom_patches_only_its_clone() -> None:
+    """benchmarks/bench_junction_headroom.py: inside its forced-go world the ego has no stop line and, blind,
+    highway-env's traffic finds no leader in the ego; outside it both are as before. Its summary counts a failed
+    episode as having headroom only where some forced go arrived in that mode."""
+
+    import planner._search as search
+    from sim import TrajectoryDriver
+
+    bench_jh = _load("benchmarks/bench_junction_headroom.py", "_smoke_bench_junction_headroom")
+    driver = TrajectoryDriver("intersection-v0")
+    driver.reset(seed=0)
+    road, ego = driver.env.unwrapped.road, driver.env.unwrapped.vehicle
+    behind = next(v for v in road.vehicles if v is not ego)
+    behind.position = ego.position - 8.0 * np.array([np.cos(ego.heading), np.sin(ego.heading)])
+    behind.heading = ego.heading
+    lane = road.network.get_closest_lane_index(ego.position, ego.heading)
+    assert road.neighbour_vehicles(behind, lane)[0] is ego
+    cap = search.cap_at_stop_line
+    with bench_jh._go_world(ego, blind=True):
+        assert road.neighbour_vehicles(behind, lane)[0] is not ego
+        assert search.cap_at_stop_line("path", 1.0, 2.0) == "path"
+    with bench_jh._go_world(ego, blind=False):
+        assert road.neighbour_vehicles(behind, lane)[0] is ego
+    assert road.neighbour_vehicles(behind, lane)[0] is ego and search.cap_at_stop_line is cap
+    driver.close()
+
+    def go(t: float, reactive: str, blind: str, clear: float = 2.0) -> dict:
+        return {"t_s": t, "reactive": {"end": reactive, "t_end_s": 9.0, "clearance_m": clear},
+                "blind": {"end": blind, "t_end_s": 10.0, "clearance_m": clear}}
+
+    rows = [{"seed": 1, "end": "time", "forced_go": [go(0.0, "arrived", "crash"), go(2.0, "arrived", "arrived")]},
+            {"seed": 2, "end": "time", "forced_go": [go(0.0, "arrived", "crash")]},
+            {"seed": 4, "end": "time", "forced_go": [go(0.4, "arrived", "arrived", clear=0.5)]},
+            {"seed": 3, "end": "arrived", "forced_go": [go(0.0, "arrived", "arrived")]}]
+    out = bench_jh.summarise(rows)
+    assert (out["episodes"], out["arrived"], out["failed"]) == (4, 1, 3)
+    assert out["failed_with_headroom_reactive"] == 3 and out["failed_with_headroom_blind"] == 2
+    assert out["failed_with_headroom_blind_clear"] == 1
+    assert out["earliest_go_blind_clear"] == {1: {"t_s": 2.0, "arrives_s": 10.0, "clearance_m": 2.0}}
+
+    # clearance, grown at front and back: a car 1.2 m behind another clears 0.5 m (not 1.0); one side by side in
+    # the next lane (centres 4 m apart) keeps the full clearance; overlapping boxes have none
+    class Box:
+        def __init__(self, x: float, y: float, heading: float = 0.0) -> None:
+            self.position, self.heading, self.LENGTH, self.WIDTH = np.array([x, y]), heading, 5.0, 2.0
+
+    assert bench_jh.clearance(Box(0.0, 0.0), [Box(6.2, 0.0)]) == 0.5
+    assert bench_jh.clearance(Box(0.0, 0.0), [Box(0.0, 4.0)]) == bench_jh.CLEARANCE_STEPS[-1]
+    assert bench_jh.clearance(Box(0.0, 0.0), [Box(0.0, 4.0), Box(3.0, 3.6, 0.5 * math.pi)]) == 0.0
+    assert bench_jh.clearance(Box(0.0, 0.0), [Box(4.0, 0.5)]) == -1.0
+    assert bench_jh.clearance(Box(0.0, 0.0), []) == bench_jh.CLEARANCE_STEPS[-1]
+
+
+def test_bench_rss_speed_bound_inverts_the_rss_distance() -> None:
+    """benchmarks/bench_rss_speed_bound.py: the bound is the speed at which the RSS distance equals the gap (the
+    closed form of a steady rear vehicle), capped by the limit; with the leader placed 30 m ahead in the ego's lane
+    of a highway-env road, that lane's bound is the closed form and the empty lanes get their limit."""
+    from planner import PlannerConfig
+    from sim import TrajectoryDriver
+
+    bench_rss = _load("benchmarks/bench_rss_speed_bound.py", "_smoke_bench_rss_speed_bound")
+    cfg = PlannerConfig.for_env("highway-fast-v0")
+    rho, b_ego, b_other, d0 = cfg.rss_response_s, cfg.rss_ego_brake, cfg.rss_other_brake, cfg.rss_min_gap
+
+    def closed_form(gap: float, v_lead: float) -> float:
+        c = gap - d0 + v_lead**2 / (2.0 * b_other)  # v rho + v^2 / (2 b_ego) = c
+        return (-rho + math.sqrt(rho**2 + 2.0 * c / b_ego)) * b_ego
+
+    for gap, v_lead in ((30.0, 20.0), (8.0, 25.0), (60.0, 0.0)):
+        assert bench_rss.rss_speed_bound(gap, v_lead, cfg, 100.0) == pytest.approx(closed_form(gap, v_lead), abs=2e-3)
+    assert bench_rss.rss_speed_bound(500.0, 20.0, cfg, 30.0) == 30.0
+    assert bench_rss.rss_speed_bound(0.5, 0.0, cfg, 30.0) == 0.0  # inside the standstill gap
+
+    driver = TrajectoryDriver("highway-fast-v0")
+    driver.reset(seed=0)
+    road, ego = driver.env.unwrapped.road, driver.env.unwrapped.vehicle
+    lane_id = ego.lane_index[2]
+    leader = next(v for v in road.vehicles if v is not ego)
+    road.vehicles[:] = [ego, leader]
+    leader.lane_index, leader.lane = ego.lane_index, ego.lane
+    leader.position = ego.position + np.array([30.0 + 0.5 * (leader.LENGTH + ego.LENGTH), 0.0])
+    leader.speed = 20.0
+    bounds = bench_rss.lane_bounds(road, ego, cfg)
+    limits = [float(lane.speed_limit) for lane in road.network.graph[ego.lane_index[0]][ego.lane_index[1]]]
+    assert bounds[lane_id] == pytest.approx(closed_form(30.0, 20.0), abs=2e-3)
+    assert [b for i, b in enumerate(bounds) if i != lane_id] == [lim for i, lim in enumerate(limits) if i != lane_id]
+    driver.close()
