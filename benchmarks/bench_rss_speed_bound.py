@@ -29,6 +29,9 @@ from typing import Any
 
 import numpy as np
 
+#: the scenarios whose road is one segment of straight parallel lanes, where "the leader of each lane" is defined
+HIGHWAYS = ("highway-v0", "highway-fast-v0")
+
 
 def rss_speed_bound(gap: float, v_leader: float, cfg: Any, v_max: float) -> float:
     """Highest speed in [0, v_max] at which a steady ego keeps the RSS distance ``gap`` [m] to a leader at ``v_leader``.
@@ -113,11 +116,13 @@ def speed_bound(env_id: str, seeds: list[int], duration: float) -> list[dict[str
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="highway-fast-v0", help="a highway scenario (straight, parallel lanes)")
+    parser.add_argument("--env", default="highway-fast-v0", help=" or ".join(HIGHWAYS))
     parser.add_argument("--seeds", default="0-24", help='"0-24", "25" (= 0-24) or "3,7,9"')
     parser.add_argument("--duration", type=float, default=30.0, help="seconds per episode at most")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.env not in HIGHWAYS:
+        parser.error(f"--env: the bound needs straight parallel lanes, one of {', '.join(HIGHWAYS)}; got {args.env!r}")
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
     from bench_closed_loop import parse_seeds

@@ -254,6 +254,9 @@ def test_bench_rss_speed_bound_inverts_the_rss_distance() -> None:
         assert bench_rss.rss_speed_bound(gap, v_lead, cfg, 100.0) == pytest.approx(closed_form(gap, v_lead), abs=2e-3)
     assert bench_rss.rss_speed_bound(500.0, 20.0, cfg, 30.0) == 30.0
     assert bench_rss.rss_speed_bound(0.5, 0.0, cfg, 30.0) == 0.0  # inside the standstill gap
+    with pytest.raises(SystemExit) as refused:  # no "leader of each lane" on a junction road
+        bench_rss.main(["--env", "intersection-v0"])
+    assert refused.value.code == 2
 
     driver = TrajectoryDriver("highway-fast-v0")
     driver.reset(seed=0)
