@@ -788,8 +788,11 @@ class PrimitivePlanner:
         go = ctx.go_plan
         if go is None:
             return traj
-        if ctx.gate is None and ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
-            return traj  # the curve candidate leaves the road as highway-env judges it (roundabout seed 44)
+        if ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
+            # the candidate leaves the road as highway-env judges it: the curve candidate (roundabout seed 44), and
+            # at a junction the go plan from off its route's lane (intersection-v0 seed 3526, unseen: standing on
+            # the straight lane after the off-route fallback, it steered back towards the turn's arc off the road)
+            return traj
         if traj is not None:
             k = min(go.shape[0], traj.shape[0]) - 1
             d_go = float(np.sum(np.hypot(*np.diff(go[: k + 1, 1:3], axis=0).T)))

@@ -513,18 +513,17 @@ def test_intersection_seed_448_waits_for_the_car_that_brakes_behind_a_yield_rele
     assert result.metrics["emergency_plans"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="open: intersection-v0 seed 3526 (unseen) leaves the road inside the junction")
 def test_intersection_seed_3526_stays_on_the_road():
-    """intersection-v0 seed 3526 (found on seeds 3500-3549 with mplib 0.6.7's final code): committed to its left
-    turn, the ego found every edge along the route and braking in lane colliding with predicted crossing traffic
-    (5.2 s), took the off-route fallback's straight lane (``keep_route=False``), stopped in the junction centre, and
-    at 7.2 s the junction go plan, which is not checked by highway-env's on-road rule at a junction (the curve
-    candidate is), steered it back towards the turn's arc from standstill and off the road as highway-env judges it
-    (8.0 s). No collision; the episode is not a success. Strict xfail: it fails once fixed, to be turned into a plain
-    regression test."""
+    """intersection-v0 seed 3526 (found on seeds 3500-3549 with mplib 0.6.7's code): committed to its left turn, the
+    ego found every edge along the route and braking in lane colliding with predicted crossing traffic (5.2 s), took
+    the off-route fallback's straight lane (``keep_route=False``) and stopped in the junction centre. At 7.2 s the
+    junction go plan, then not checked by highway-env's on-road rule at a junction (the curve candidate was), steered
+    it back towards the turn's arc from standstill and off the road as highway-env judges it. Now the go plan must
+    stay on the road there too: no collision, on the road, and it still arrives."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(3526)
     assert not result.metrics["crashed"]
     assert not result.metrics["offroad"]
+    assert result.metrics["arrived"]
