@@ -64,6 +64,21 @@ def parse_seeds(text: str) -> list[int]:
     return list(range(int(text)))
 
 
+def run_info(t0: float) -> dict[str, Any]:
+    """The tail of a diagnostic benchmark's report: ``wall_s`` since ``t0`` (``time.perf_counter``) and the machine."""
+    return {"wall_s": round(time.perf_counter() - t0, 1),
+            "machine": {"python": platform.python_version(), "processor": platform.machine()}}
+
+
+def print_report(out: dict[str, Any], as_json: bool, detail: dict[str, Any]) -> None:
+    """Print ``out``: one JSON object with ``detail`` (per-episode rows) added, or one ``key: value`` line per entry."""
+    if as_json:
+        print(json.dumps({**out, **detail}))
+    else:
+        for key, val in out.items():
+            print(f"{key}: {val}")
+
+
 def _path(out: Path, cell: str, policy: str, tag: str = "") -> Path:
     return out / (f"{cell}__{policy}__{tag}.json" if tag else f"{cell}__{policy}.json")
 

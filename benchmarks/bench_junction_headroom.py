@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import json
-import platform
 import sys
 import time
 import warnings
@@ -100,13 +98,13 @@ def _go_world(ego: object, blind: bool, record: list[float] | None = None) -> It
         yield
 
 
-def _can_stop(state: Any, ctx: Any, cfg: Any) -> bool:
-    """Whether the ego's front can still stop before the junction entry (the gate's own commitment test)."""
-    gate = ctx.gate
-    if gate is None:
-        return False
-    room = gate.s_entry - 0.5 * state.ego_length - ctx.path.s_ego
-    return bool(room > 0.0 and room >= float(state.ego[3]) ** 2 / (2.0 * cfg.emergency_decel))
+def _episode_end(driver: Any, step: Any) -> str | None:
+    """``"crash"``, ``"arrived"`` or ``"time"`` once the episode has ended after ``step``; None while it goes on."""
+    if step.crashed:
+        return "crash"
+    if step.terminated or step.truncated:
+        return "arrived" if driver.env.unwrapped.has_arrived(driver.env.unwrapped.vehicle) else "time"
+    return None
 
 
 def _forced_go(driver: Any, planner: Any, cfg: Any, limit_s: float, blind: bool) -> tuple[str, float, float]:
@@ -117,6 +115,7 @@ def _forced_go(driver: Any, planner: Any, cfg: Any, limit_s: float, blind: bool)
     path) and then drives on with its search.
     """
     from planner import lane_following_plan
+    from planner._junction import can_stop_before_entry
 
     ego = driver.env.unwrapped.vehicle
     frames: list[float] = []
@@ -125,15 +124,14 @@ def _forced_go(driver: Any, planner: Any, cfg: Any, limit_s: float, blind: bool)
         while driver.time < limit_s - 1e-9:
             state = driver.world_state()
             plan = planner.plan(state)
-            if _can_stop(state, planner._ctx, cfg):
-                plan = lane_following_plan(state, planner._ctx.path, decel=0.0, horizon_s=cfg.horizon_s, dt=cfg.dt,
+            ctx = planner._ctx
+            if ctx.gate is not None and can_stop_before_entry(state, ctx.gate.s_entry, ctx.path.s_ego,
+                                                              cfg.emergency_decel):
+                plan = lane_following_plan(state, ctx.path, decel=0.0, horizon_s=cfg.horizon_s, dt=cfg.dt,
                                            accel=cfg.junction_accel)
-            step = driver.follow(plan, cfg.replan_period_s)
-            if step.crashed:
-                end = "crash"
-                break
-            if step.terminated or step.truncated:
-                end = "arrived" if driver.env.unwrapped.has_arrived(ego) else "time"
+            done = _episode_end(driver, driver.follow(plan, cfg.replan_period_s))
+            if done is not None:
+                end = done
                 break
     return end, driver.time, min(frames, default=CLEARANCE_STEPS[-1])
 
@@ -142,6 +140,7 @@ def headroom(seeds: list[int], limit_s: float = 13.0) -> list[dict[str, Any]]:
     """One row per episode: its outcome and, for each forced go tried, its decision time and both clones' outcomes."""
     from mplib import bundled_library
     from planner import PlannerConfig, PrimitivePlanner
+    from planner._junction import can_stop_before_entry
     from sim import TrajectoryDriver
 
     cfg = PlannerConfig.for_env(ENV)
@@ -159,7 +158,8 @@ def headroom(seeds: list[int], limit_s: float = 13.0) -> list[dict[str, Any]]:
             plan = planner.plan(state)
             ctx = planner._ctx
             gate = ctx.gate
-            if gate is not None and not gate.is_open and _can_stop(state, ctx, cfg):
+            if gate is not None and not gate.is_open and can_stop_before_entry(state, gate.s_entry, ctx.path.s_ego,
+                                                                                cfg.emergency_decel):
                 outcome = {}
                 for mode in ("reactive", "blind"):
                     clone_driver, clone_planner = copy.deepcopy((driver, planner))
@@ -168,12 +168,9 @@ def headroom(seeds: list[int], limit_s: float = 13.0) -> list[dict[str, Any]]:
                               "blocker": int(gate.blocker),
                               **{mode: {"end": e, "t_end_s": round(t, 2), "clearance_m": c}
                                  for mode, (e, t, c) in outcome.items()}})
-            step = driver.follow(plan, cfg.replan_period_s)
-            if step.crashed:
-                end = "crash"
-                break
-            if step.terminated or step.truncated:
-                end = "arrived" if driver.env.unwrapped.has_arrived(driver.env.unwrapped.vehicle) else "time"
+            done = _episode_end(driver, driver.follow(plan, cfg.replan_period_s))
+            if done is not None:
+                end = done
                 break
         rows.append({"seed": seed, "end": end, "forced_go": tries})
         driver.close()
@@ -205,18 +202,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
-    from bench_closed_loop import parse_seeds
+    from bench_closed_loop import parse_seeds, print_report, run_info
 
     t0 = time.perf_counter()
     rows = headroom(parse_seeds(args.seeds))
-    out = {"benchmark": "junction_headroom", "env": ENV, "seeds": args.seeds, **summarise(rows),
-           "wall_s": round(time.perf_counter() - t0, 1),
-           "machine": {"python": platform.python_version(), "processor": platform.machine()}}
-    if args.json:
-        print(json.dumps({**out, "episodes_detail": rows}))
-    else:
-        for key, val in out.items():
-            print(f"{key}: {val}")
+    out = {"benchmark": "junction_headroom", "env": ENV, "seeds": args.seeds, **summarise(rows), **run_info(t0)}
+    print_report(out, args.json, {"episodes_detail": rows})
     return 0
 
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 import warnings
@@ -150,14 +149,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--horizons: {off_grid} not a multiple of the {period} s replanning period")
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
-    from bench_closed_loop import parse_seeds
+    from bench_closed_loop import parse_seeds, run_info
 
     t0 = time.perf_counter()
     rows = _errors(args.env, parse_seeds(args.seeds), args.duration, horizons)
     out = {"benchmark": "prediction", "env": args.env, "seeds": args.seeds, "horizons_s": list(horizons),
-           **{model: _summary(r, horizons) for model, r in rows.items()},
-           "wall_s": round(time.perf_counter() - t0, 1),
-           "machine": {"python": platform.python_version(), "processor": platform.machine()}}
+           **{model: _summary(r, horizons) for model, r in rows.items()}, **run_info(t0)}
     if args.json:
         print(json.dumps(out))
     else:

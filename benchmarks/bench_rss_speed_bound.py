@@ -20,8 +20,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import sys
 import time
 import warnings
@@ -125,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--env: the bound needs straight parallel lanes, one of {', '.join(HIGHWAYS)}; got {args.env!r}")
     warnings.filterwarnings("ignore")
     # the benchmarks' seed syntax; run as a script, this folder is on the path
-    from bench_closed_loop import parse_seeds
+    from bench_closed_loop import parse_seeds, print_report, run_info
 
     t0 = time.perf_counter()
     rows = speed_bound(args.env, parse_seeds(args.seeds), args.duration)
@@ -134,13 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     spread = {k: [round(float(np.min([r[k] for r in rows])), 2), round(float(np.max([r[k] for r in rows])), 2)]
               for k in keys}
     out = {"benchmark": "rss_speed_bound", "env": args.env, "seeds": args.seeds, "mean": pooled,
-           "episode_min_max": spread, "wall_s": round(time.perf_counter() - t0, 1),
-           "machine": {"python": platform.python_version(), "processor": platform.machine()}}
-    if args.json:
-        print(json.dumps({**out, "episodes": rows}))
-    else:
-        for key, val in out.items():
-            print(f"{key}: {val}")
+           "episode_min_max": spread, **run_info(t0)}
+    print_report(out, args.json, {"episodes": rows})
     return 0
 
 

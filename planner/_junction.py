@@ -50,7 +50,7 @@ from planner._prediction import predict_vehicle
 from planner._road import ReferencePath, inside_junction
 from planner._world import OtherVehicle, WorldState
 
-__all__ = ["JunctionGate", "junction_span", "junction_gate", "cap_at_stop_line"]
+__all__ = ["JunctionGate", "junction_span", "junction_gate", "can_stop_before_entry", "cap_at_stop_line"]
 
 FloatArray = NDArray[np.float64]
 
@@ -225,11 +225,11 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     s_stop = s_entry - half_len - 0.5
     if s_ego + half_len > s_entry or s_exit <= s_entry:  # inside (or past): committed
         return JunctionGate(s_entry, s_exit, True, s_stop)
-    v0 = max(float(state.ego[3]), 0.0)
     # committed once the ego cannot stop before its front reaches the entry (the stop line s_stop keeps 0.5 m
     # in hand: an ego creeping up to the line is not committed by it)
-    if s_entry - half_len - s_ego < v0 * v0 / (2.0 * emergency_decel):
+    if not can_stop_before_entry(state, s_entry, s_ego, emergency_decel):
         return JunctionGate(s_entry, s_exit, True, s_stop)
+    v0 = max(float(state.ego[3]), 0.0)
     t, s, _ = _go_profile(path, s_ego, v0, s_exit + half_len + 1.0, accel, dt, t_max)
     xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
     head = path.heading_at(s)
@@ -249,6 +249,27 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
             if np.any(hit):
                 return JunctionGate(s_entry, s_exit, False, s_stop, i, float(t[np.argmax(hit)]))
     return JunctionGate(s_entry, s_exit, True, s_stop)
+
+
+def can_stop_before_entry(state: WorldState, s_entry: float, s_ego: float, emergency_decel: float) -> bool:
+    """Whether the ego's front can still stop before the junction entry: the gate's commitment test.
+
+    Parameters
+    ----------
+    state : WorldState
+        The snapshot (the ego's speed and length).
+    s_entry, s_ego : float
+        Path arc lengths of the junction entry and of the ego's centre [m].
+    emergency_decel : float
+        Braking [m/s²].
+
+    Returns
+    -------
+    bool
+        False once the ego is committed (its front within its stopping distance of the entry, or past it).
+    """
+    v = max(float(state.ego[3]), 0.0)
+    return s_entry - 0.5 * state.ego_length - s_ego >= v * v / (2.0 * emergency_decel)
 
 
 def cap_at_stop_line(path: ReferencePath, s_stop: float, decel: float) -> ReferencePath:

@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 from mplib import MotionPrimitiveLibrary, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
-from planner._junction import JunctionGate, cap_at_stop_line, junction_gate
+from planner._junction import JunctionGate, can_stop_before_entry, cap_at_stop_line, junction_gate
 from planner._prediction import Prediction, predict_constant_speed, predict_idm
 from planner._road import (
     ReferencePath,
@@ -271,8 +271,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                  accel=config.junction_accel)
         if not _plan_collides(ctx, config, go):
             ctx.go_plan = go
-        elif gate.s_entry - 0.5 * state.ego_length - path.s_ego >= (
-                float(state.ego[3]) ** 2 / (2.0 * config.emergency_decel)):
+        elif can_stop_before_entry(state, gate.s_entry, path.s_ego, config.emergency_decel):
             # gap accepted by the gate but the go plan fails the search's own (wider, 4 s) check: keep
             # waiting rather than creeping into the junction. The test is the gate's own for commitment (the
             # front can still stop before the entry): until mplib 0.6.6 it was the stop line, which a closed
