@@ -595,7 +595,8 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
     before its lane's end for the next lane's leader, -inf for the others) until time ``until`` (when that leader
     leaves the lane; inf for the others). Every road user moves from the previous column's values (a
     simultaneous update), with the same floating-point operations, in the same order, as the array version that this
-    loop replaced (bit-identical predictions); it saves the ~15 small-array calls per step that dominated the
+    loop replaced (identical predictions where NumPy's ``power`` is the C library's ``pow``; on AVX-512 hosts its SIMD
+    ``power`` differs in the last bit of some results); it saves the ~15 small-array calls per step that dominated the
     prediction's cost.
     """
     n = v0.shape[0]

@@ -132,8 +132,12 @@ def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, until, params, tgt, sq
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
-    """Random road users with leaders (own, target and next lane), crashed, non-IDM and stopping ones."""
+def test_compiled_idm_integration_matches_the_array_form(seed):
+    """Random road users with leaders (own, target and next lane), crashed, non-IDM and stopping ones.
+
+    Same operations in the same order, so the two agree to rounding. Not bit for bit on every host: on an AVX-512
+    CPU NumPy's SIMD ``power`` (the free-road term's ``** delta``) differs from the C library's ``pow``, which the
+    compiled loop calls, in the last bit of about 5% of its results (seed 1 then differs by 3.6e-15 m/s)."""
     from planner._prediction import IDM_DEFAULTS, IDM_STEP, _integrate_idm
 
     rng = np.random.default_rng(seed)
@@ -154,7 +158,8 @@ def test_compiled_idm_integration_is_bit_identical_to_the_array_form(seed):
     args = (v0, 22.0, lead, has, off, act, until, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
     dist, speed = _integrate_idm(*args)
     ref_dist, ref_speed = _integrate_idm_arrays(*args)
-    assert np.array_equal(dist, ref_dist) and np.array_equal(speed, ref_speed)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(speed, ref_speed, rtol=1e-12, atol=1e-12)
     # only a vehicle moving backwards (at the start or the end of a step) loses distance
     back = (speed[:, :-1] < 0.0) | (speed[:, 1:] < 0.0)
     assert np.all(speed >= -40.0) and np.all((np.diff(dist, axis=1) >= 0.0) | back)
