@@ -35,7 +35,7 @@ deep-copying vehicles (which copies their road).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -48,7 +48,7 @@ from planner._collision import boxes_overlap
 from planner._road import _next_lane, inside_junction, lane_heading, lane_local, lane_position
 from planner._world import LaneIndex, OtherVehicle, WorldState
 
-__all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle"]
+__all__ = ["Prediction", "predict_constant_speed", "predict_idm", "predict_vehicle", "widen_wreck_zone"]
 
 FloatArray = NDArray[np.float64]
 
@@ -117,6 +117,63 @@ class Prediction:
                           speed_t=None if self.speed_t is None else self.speed_t[idx],
                           crashed=None if self.crashed is None else self.crashed[idx],
                           frame=None if self.frame is None else self.frame[idx])
+
+
+def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_heading: float = 0.0,
+                     ego_half: FloatArray | None = None) -> Prediction:
+    """Widen the boxes of the road users that a wreck can push sideways into a neighbouring lane.
+
+    highway-env separates two overlapping boxes (or boxes that will overlap over the step, at their velocities)
+    along their smallest overlap, moving each by half of it (``RoadObject.handle_collisions``: ``impact =
+    transition / 2``), once per frame for as long as they overlap. When a car runs into a wreck ahead in its lane,
+    the smallest overlap can be across the lane, and frame after frame the car is pushed sideways until it is
+    clear of the wreck: in all, up to the sum of the two half-widths (2 m for two 2 m-wide cars).
+
+    exit-v0 seed 3926 with ``lanes_count`` 4 (unseen): a car 1.3 m behind two wrecks in the next lane, at 10 m/s,
+    ran into them and was pushed 1.0, 0.5 and 0.25 m sideways in three frames, into the ego passing beside it.
+    intersection-v0 seeds 192, 537 and 554 are the same push at a junction, and stay open: there the ego is already
+    standing at its line when the cars crash beside it, and it cannot back away.
+
+    So every road user whose predicted box touches a crashed road user's within the horizon, and that crashed
+    road user, gets the sum of the two half-widths added on each side, in every check that reads ``pred.width``
+    (the collision check, RSS's lateral overlap, the follower deficits). A wreck that nobody runs into keeps its
+    box. Nor is a road user widened whose wider box would already overlap the ego's at the decision (seed 3910 of the
+    same batch): every plan, braking in lane included, would then fail against it, and the ego would stop dead in a
+    moving lane beside a pile-up.
+
+    Parameters
+    ----------
+    pred : Prediction
+    ego_xy, ego_heading, ego_half : optional
+        The ego's centre [m], heading [rad] and half-length and half-width [m] at the decision.
+
+    Returns
+    -------
+    Prediction
+        ``pred`` itself when nobody has crashed or nobody touches a wreck (nothing changes), else a copy with wider
+        boxes.
+    """
+    if pred.crashed is None or not bool(np.any(pred.crashed)):
+        return pred
+    crashed = np.asarray(pred.crashed, dtype=bool)
+    j = np.flatnonzero(crashed)
+    half = np.column_stack([pred.length, pred.width]) / 2.0
+    touch = np.asarray(boxes_overlap(pred.xy[:, None], pred.heading[:, None], half[:, None, None, :], pred.xy[j][None],
+                                     pred.heading[j][None], half[j][None, :, None, :]).any(axis=2))  # (N, J)
+    touch[j, np.arange(j.size)] = False  # a wreck does not push itself
+    if not touch.any():
+        return pred
+    pair_push = np.where(touch, half[:, 1:2] + half[j, 1][None, :], 0.0)  # (N, J) [m]
+    push = pair_push.max(axis=1)
+    np.maximum.at(push, j, pair_push.max(axis=0))  # the wreck that is run into moves as well
+    if ego_xy is not None and ego_half is not None:
+        wide = np.column_stack([half[:, 0], half[:, 1] + push])
+        push = np.where(boxes_overlap(pred.xy[:, 0], pred.heading[:, 0], wide, np.asarray(ego_xy, dtype=np.float64),
+                                      np.array(ego_heading, dtype=np.float64), np.asarray(ego_half, dtype=np.float64)),
+                        0.0, push)
+    if not np.any(push > 0.0):
+        return pred
+    return replace(pred, width=pred.width + 2.0 * push)
 
 
 def predict_vehicle(network: RoadNetwork, other: OtherVehicle, times: FloatArray,

@@ -59,7 +59,7 @@ from mplib import MotionPrimitiveLibrary, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
 from planner._junction import JunctionGate, can_stop_before_entry, cap_at_stop_line, junction_gate
-from planner._prediction import Prediction, predict_constant_speed, predict_idm
+from planner._prediction import Prediction, predict_constant_speed, predict_idm, widen_wreck_zone
 from planner._road import (
     ReferencePath,
     _wrap,
@@ -217,7 +217,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
     predict = predict_idm if config.prediction == "idm" else predict_constant_speed
-    prediction = predict(state, times, max_range=config.perception_range)
+    prediction = widen_wreck_zone(predict(state, times, max_range=config.perception_range), state.ego[:2],
+                                  float(state.ego[2]), np.array([state.ego_length, state.ego_width]) / 2.0)
     exempt = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
     s_ego, _ = lane_local(ego_lane, state.ego[:2])

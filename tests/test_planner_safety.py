@@ -782,3 +782,42 @@ def test_a_car_on_the_next_lane_that_turns_off_it_is_a_leader_only_while_it_is_t
     assert float(np.min(pred.speed_t[i])) < 7.0 and float(pred.speed_t[i, -1]) > 9.0  # brakes, then drives on
     assert np.max(np.abs(old.xy[i, :, 0] - sim_x)) > 5.0  # no braking at all
     assert np.max(np.abs(held.xy[i, :, 0] - sim_x)) > 5.0  # held behind the turner for the whole horizon
+
+
+def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
+    """Planted prediction: a car closing at 10 m/s on a wreck 10 m ahead in its lane touches it within the horizon,
+    so both get the sum of the half-widths (2 m) on each side; a car in the next lane that never touches it, and a
+    wreck nobody reaches, keep their 2 m. Without a wreck the prediction is returned as it is, and a road user whose
+    wider box would already overlap the ego's keeps its own."""
+    from planner._prediction import Prediction, widen_wreck_zone
+
+    times = np.arange(0.0, 2.05, 0.1)
+    k = times.shape[0]
+    xy = np.zeros((4, k, 2))
+    xy[0, :, 0] = 10.0 + 10.0 * times  # the striker: reaches the wreck's box after 0.5 s
+    xy[1, :, 0] = 20.0  # the wreck it runs into
+    xy[2, :, 0], xy[2, :, 1] = 10.0 + 10.0 * times, 4.0  # next lane, parallel
+    xy[3, :, 0] = 200.0  # a wreck far ahead
+    pred = Prediction(times=times, xy=xy, heading=np.zeros((4, k)), speed=np.array([10.0, 0.0, 10.0, 0.0]),
+                      length=np.full(4, 5.0), width=np.full(4, 2.0), lane_index=[None] * 4,
+                      crashed=np.array([False, True, False, True]))
+    wide = widen_wreck_zone(pred)
+    np.testing.assert_allclose(wide.width, [6.0, 6.0, 2.0, 2.0])
+    calm = dataclasses.replace(pred, crashed=np.zeros(4, dtype=bool))
+    assert widen_wreck_zone(calm) is calm
+    far = dataclasses.replace(pred, xy=np.concatenate([xy[:1] - np.array([100.0, 0.0]), xy[1:]]))
+    assert widen_wreck_zone(far) is far, "a wreck nobody touches keeps its box"
+    # an ego 3 m beside the striker: its wider box would already overlap the ego's, so it keeps its own (seed 3910)
+    near_ego = widen_wreck_zone(pred, np.array([10.0, 3.0]), 0.0, np.array([2.5, 1.0]))
+    np.testing.assert_allclose(near_ego.width, [2.0, 6.0, 2.0, 2.0])
+
+
+def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
+    """exit-v0 with ``lanes_count`` 4, seed 3926 (unseen, found with mplib 0.6.9's exit preset): two cars crashed in
+    the ego's right-hand lane; a third, 1.3 m behind them at 10 m/s, ran into them and highway-env pushed it 1.0,
+    0.5 and 0.25 m sideways in three frames, into the ego passing 1.3 m right of its lane's centre (*other*). With
+    the wreck zone the ego keeps clear of where the push can put it: no collision."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), env_config={"lanes_count": 4}).run(3926).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
