@@ -135,11 +135,14 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     standing at its line when the cars crash beside it, and it cannot back away.
 
     So every road user whose predicted box touches a crashed road user's within the horizon, and that crashed
-    road user, gets the sum of the two half-widths added on each side, in every check that reads ``pred.width``
-    (the collision check, RSS's lateral overlap, the follower deficits). A wreck that nobody runs into keeps its
-    box. Nor is a road user widened whose wider box would already overlap the ego's at the decision (seed 3910 of the
-    same batch): every plan, braking in lane included, would then fail against it, and the ego would stop dead in a
-    moving lane beside a pile-up.
+    road user, gets what is left of that push added on each side: the sum of the two half-widths less their
+    sideways offset at the decision, in the crashed one's frame. That is read by every check that reads
+    ``pred.width`` (the collision check, RSS's lateral overlap, the follower deficits). A wreck that nobody runs
+    into keeps its box, and so does a car already beside a wreck: widened by the full 2 m, a wreck pushed 1 m into
+    the ego's lane closed the rest of it, and the ego's emergency stop, centring in its lane, turned into it
+    (exit-v0 seed 3950 of the batch of seed 3933). Nor is a road user widened whose wider box would already
+    overlap the ego's at the decision (seed 3910 of the batch of seed 3926): every plan, braking in lane included,
+    would then fail against it, and the ego would stop dead in a moving lane beside a pile-up.
 
     Parameters
     ----------
@@ -163,7 +166,11 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     touch[j, np.arange(j.size)] = False  # a wreck does not push itself
     if not touch.any():
         return pred
-    pair_push = np.where(touch, half[:, 1:2] + half[j, 1][None, :], 0.0)  # (N, J) [m]
+    # what is left to push across the lane: the two half-widths less the cars' sideways offset now, in the wreck's
+    # frame (a car already beside a wreck, as after a push, has nothing left: exit-v0 seed 3950)
+    d = pred.xy[:, 0][:, None, :] - pred.xy[j, 0][None, :, :]  # (N, J, 2)
+    offset = np.abs(-d[..., 0] * np.sin(pred.heading[j, 0])[None, :] + d[..., 1] * np.cos(pred.heading[j, 0])[None, :])
+    pair_push = np.where(touch, np.maximum(half[:, 1:2] + half[j, 1][None, :] - offset, 0.0), 0.0)  # (N, J) [m]
     push = pair_push.max(axis=1)
     np.maximum.at(push, j, pair_push.max(axis=0))  # the wreck that is run into moves as well
     if ego_xy is not None and ego_half is not None:
