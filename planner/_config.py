@@ -129,13 +129,12 @@ class PlannerConfig:
         needs to clear the junction, the more gaps it accepts. Arrived 44% -> 54% on seeds 0-49 and 34% ->
         46% on seeds 50-119, with no collision either way.
 
-        ``exit-v0``: three heading goals per primitive at the root (its goal mean and mean ± std, within its
-        training range) instead of one. The exit is six lane changes to the right within about 360 m, and with
-        a single goal per primitive the ego drifted across at 0.3-1 m/s; with the wider grid it takes the exit in
-        12 of 50 episodes (seeds 0-49) instead of 2, no collision either way, at 19.0 instead of 20.3 m/s.
-        Five goals gave 11 of 50; on unseen seeds 3700-3739 three gave 8 of 40 against 1. On highway-fast-v0
-        (seeds 0-49) the same grid left the mean speed at 22.8 m/s and cost about 10% more plan time, so the
-        other scenarios keep one goal.
+        ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
+        mean and mean ± std) let the ego cross the six lanes to the exit much faster: arrived 12 of seeds 0-49
+        instead of 2, 8 of unseen 3700-3739 instead of 1. But it takes the ego into the crowded right-hand lanes,
+        and on 60 more unseen episodes (``lanes_count`` 4, seeds 3900-3929; ``vehicles_density`` 1.0 with 30
+        vehicles, 3930-3959) it met one collision (seed 3905) even with the wreck zone
+        (:func:`planner._prediction.widen_wreck_zone`), where the defaults met none; so it is not the preset.
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).
@@ -154,8 +153,6 @@ class PlannerConfig:
                        w_progress=3.0, w_speed=0.6, cap_speed_goals=True)
         if env_id == "intersection-v0":
             return cls(comfort_lat_acc=4.0, junction_accel=3.0)
-        if env_id == "exit-v0":
-            return cls(n_goal_heading=3)
         return cls()
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> PlannerConfig:

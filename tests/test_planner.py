@@ -61,7 +61,7 @@ def test_config_rejects_bad_values(kwargs):
 
 
 def test_config_for_env_presets():
-    """The highways, the intersection and exit-v0 have their own presets; every other scenario gets the defaults."""
+    """The highways and the intersection have their own presets; every other scenario gets the defaults."""
     fast = PlannerConfig.for_env("highway-fast-v0")
     assert fast.cap_speed_goals and fast.w_prior == 0.0 and fast.max_primitives == 5
     assert fast.w_progress == 3.0 and fast.w_speed == 0.6
@@ -69,8 +69,7 @@ def test_config_for_env_presets():
     junction = PlannerConfig.for_env("intersection-v0")
     assert (junction.comfort_lat_acc, junction.junction_accel) == (4.0, 3.0)
     assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0)
-    assert PlannerConfig.for_env("exit-v0") == PlannerConfig(n_goal_heading=3)
-    for env_id in ("merge-v0", "roundabout-v0", "two-way-v0"):
+    for env_id in ("merge-v0", "roundabout-v0", "exit-v0", "two-way-v0"):
         assert PlannerConfig.for_env(env_id) == PlannerConfig()
 
 
@@ -584,17 +583,16 @@ def test_closing_on_a_slow_leader_with_the_next_lane_taken_brakes_in_lane():
     env.close()
 
 
-def test_exit_preset_takes_the_exit_where_the_default_grid_drifts():
-    """exit-v0 seed 9: with one heading goal per primitive (its goal mean) the ego drifts rightwards at 0.3-1 m/s
-    and is still lanes short of the exit lane when the exit section ends; with the preset's three (mean and
-    mean ± std) it takes the exit, without a collision and on the road."""
+def test_three_heading_goals_take_the_exit_where_one_drifts():
+    """exit-v0 seed 9: with one heading goal per primitive (the default: its goal mean) the ego drifts rightwards at
+    0.3-1 m/s and is still lanes short of the exit lane when the exit section ends; with three (mean and mean ± std,
+    ``n_goal_heading=3``, not the preset: README) it takes the exit, without a collision and on the road."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     library = bundled_library()
-    preset = EpisodeRunner("exit-v0", "primitives", library).run(9).metrics
-    assert preset["arrived"] and not preset["crashed"] and not preset["offroad"]
-    single = EpisodeRunner("exit-v0", "primitives", library,
-                           config=PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 1})
-                           ).run(9).metrics
-    assert not single["arrived"] and not single["crashed"]
+    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    three = EpisodeRunner("exit-v0", "primitives", library, config=wide).run(9).metrics
+    assert three["arrived"] and not three["crashed"] and not three["offroad"]
+    one = EpisodeRunner("exit-v0", "primitives", library).run(9).metrics
+    assert not one["arrived"] and not one["crashed"]

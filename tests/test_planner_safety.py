@@ -818,11 +818,14 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
 
 
 def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
-    """exit-v0 with ``lanes_count`` 4, seed 3926 (unseen, found with mplib 0.6.9's exit preset): two cars crashed in
+    """exit-v0 with ``lanes_count`` 4, seed 3926 (unseen, found with three heading goals per primitive, which take the
+    ego into the crowded right-hand lanes; not the preset): two cars crashed in
     the ego's right-hand lane; a third, 1.3 m behind them at 10 m/s, ran into them and highway-env pushed it 1.0,
     0.5 and 0.25 m sideways in three frames, into the ego passing 1.3 m right of its lane's centre (*other*). With
     the wreck zone the ego keeps clear of where the push can put it: no collision."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), env_config={"lanes_count": 4}).run(3926).metrics
+    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
+                            env_config={"lanes_count": 4}).run(3926).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
