@@ -808,10 +808,12 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     far = dataclasses.replace(pred, xy=np.concatenate([xy[:1] - np.array([100.0, 0.0]), xy[1:]]))
     assert widen_wreck_zone(far) is far, "a wreck nobody touches keeps its box"
     # a car already beside the wreck, touching it: nothing is left to push it across (seed 3950)
-    beside = dataclasses.replace(pred, xy=np.concatenate([xy[:1], xy[1:2], np.stack([xy[1, :, 0], xy[1, :, 1] + 2.0],
-                                                                                  axis=-1)[None], xy[3:]]))
-    assert widen_wreck_zone(dataclasses.replace(beside, xy=np.concatenate([xy[:1] - [100.0, 0.0], beside.xy[1:]]))) \
-        .width.tolist() == [2.0] * 4
+    beside_xy = far.xy.copy()  # the striker out of the way
+    beside_xy[2, :, 0], beside_xy[2, :, 1] = 20.0, 2.0  # standing alongside the wreck, sides touching
+    beside = dataclasses.replace(pred, xy=beside_xy)
+    assert widen_wreck_zone(beside) is beside
+    beside_xy[2, :, 1] = 1.5  # 0.5 m of overlap left across the lane: 0.5 m on each side, for both
+    np.testing.assert_allclose(widen_wreck_zone(dataclasses.replace(pred, xy=beside_xy)).width, [2.0, 3.0, 3.0, 2.0])
     # an ego 3 m beside the striker: its wider box would already overlap the ego's, so it keeps its own (seed 3910)
     near_ego = widen_wreck_zone(pred, np.array([10.0, 3.0]), 0.0, np.array([2.5, 1.0]))
     np.testing.assert_allclose(near_ego.width, [2.0, 6.0, 2.0, 2.0])
