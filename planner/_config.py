@@ -89,6 +89,9 @@ class PlannerConfig:
     junction_merge_gap_s: float = 1.0  # [s] the same, to road users bound for the ego's exit road
     junction_accel: float = 2.5  # [m/s^2] acceleration assumed when checking a junction gap
     junction_stop_decel: float = 3.5  # [m/s^2] braking towards a closed junction gate's stop line
+    # slow down to reach a closed gate's line as its gap opens (planner._junction.approach_profile); an option,
+    # not checked on enough unseen traffic (with 6 m/s² curve speeds it collided on seed 479; for_env)
+    junction_timed_approach: bool = False
     curvy_radius: float = 60.0  # [m] curves tighter than this ahead make lane following a candidate plan
     # --- RSS (Shalev-Shwartz, Shammah, Shashua 2017; see planner._safety) ----------------------
     rss: bool = True  # reject plans that violate the RSS safe longitudinal distance (hard)
@@ -127,7 +130,12 @@ class PlannerConfig:
         arcs, against 5.7 m/s at the default 2.5; highway-env's own traffic takes them at its 10 m/s limit,
         7.7 m/s²) and a go profile at 3.0 m/s² (``IDMVehicle.COMFORT_ACC_MAX``): the shorter the time the ego
         needs to clear the junction, the more gaps it accepts. Arrived 44% -> 54% on seeds 0-49 and 34% ->
-        46% on seeds 50-119, with no collision either way.
+        46% on seeds 50-119, with no collision either way. Tried in mplib 0.6.10 and not kept: 6.0 m/s² (also as
+        the edges' hard limit), alone (seeds 0-49: 25 -> 29 arrivals) or with the timed approach
+        (``junction_timed_approach``: 25 -> 32, and 26 -> 33 on unseen seeds 3000-3049); both collide on unseen
+        seed 499, where 4.0 does not, and the pair also on 479. The timed approach with 4.0 m/s² (25 -> 28 on
+        seeds 0-49, no collision there nor on 479 and 499) was not checked on more unseen traffic, so it is
+        an option (README, closed loop).
 
         ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
         mean and mean ± std) let the ego cross the six lanes to the exit much faster: arrived 12 of seeds 0-49

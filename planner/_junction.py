@@ -50,7 +50,8 @@ from planner._prediction import predict_vehicle
 from planner._road import ReferencePath, inside_junction
 from planner._world import OtherVehicle, WorldState
 
-__all__ = ["JunctionGate", "junction_span", "junction_gate", "can_stop_before_entry", "cap_at_stop_line"]
+__all__ = ["JunctionGate", "junction_span", "junction_gate", "approach_profile", "can_stop_before_entry",
+           "cap_at_stop_line", "APPROACH_DECELS", "APPROACH_FLOOR_MPS"]
 
 FloatArray = NDArray[np.float64]
 
@@ -71,6 +72,11 @@ class JunctionGate:
         Index in ``state.others`` of the road user that closed the gate (-1 if open).
     conflict_t : float
         Time on the go profile of the first conflict with it [s] (nan if open).
+    approach_decel : float
+        With the gate closed: the gentlest deceleration of a *timed approach* (slow down at this rate, not
+        below :data:`APPROACH_FLOOR_MPS`, until the front reaches the entry, then go) whose profile passes the
+        gap test, so that the ego reaches the line as the gap opens instead of stopping there [m/s²]; nan if
+        none does (or the gate is open).
     """
 
     s_entry: float
@@ -79,6 +85,7 @@ class JunctionGate:
     s_stop: float
     blocker: int = -1
     conflict_t: float = float("nan")
+    approach_decel: float = float("nan")
 
 
 def junction_span(state: WorldState, path: ReferencePath) -> tuple[float, float] | None:
@@ -120,6 +127,41 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
         v_ref = float(path.speed_at(s[k - 1]))
         v[k] = min(max(v[k - 1], v_ref), v[k - 1] + accel * dt) if v[k - 1] < v_ref else v_ref
         v[k] = max(v[k], 1.0)
+        s[k] = s[k - 1] + 0.5 * (v[k] + v[k - 1]) * dt
+        if s[k] >= s_end:
+            return t[: k + 1], s[: k + 1], v[: k + 1]
+    return t, s, v
+
+
+#: Decelerations of the timed approaches tried while the gate is closed [m/s²], gentlest first.
+APPROACH_DECELS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+#: Slowest speed of a timed approach before the entry [m/s].
+APPROACH_FLOOR_MPS = 2.0
+
+
+def approach_profile(path: ReferencePath, s0: float, v0: float, s_front_entry: float, s_end: float, decel: float,
+                     accel: float, dt: float, t_max: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return times, arc lengths and speeds of a timed approach, until ``s_end`` (or ``t_max``).
+
+    The ego slows at ``decel`` (not below :data:`APPROACH_FLOOR_MPS`, nor below its current speed if that is
+    lower) while its centre is before ``s_front_entry`` (the centre's arc length when the front reaches the
+    entry), then accelerates at ``accel`` up to the path's reference speed, as :func:`_go_profile` does.
+    """
+    n = int(np.ceil(t_max / dt)) + 1
+    t: FloatArray = np.arange(n, dtype=np.float64) * dt
+    s = np.empty(n)
+    v = np.empty(n)
+    s[0], v[0] = s0, v0
+    floor = min(APPROACH_FLOOR_MPS, v0)
+    for k in range(1, n):
+        v_ref = float(path.speed_at(s[k - 1]))
+        if s[k - 1] < s_front_entry:
+            v[k] = min(max(v[k - 1] - decel * dt, floor), v_ref)
+        else:
+            v[k] = min(v[k - 1] + accel * dt, max(v_ref, v[k - 1] - accel * dt))
+        # at least 1 m/s, as the go profile, but reached at ``accel``: the profile is also driven (a jump from
+        # standstill to 1 m/s in one step was a 9.6 m/s² frame, intersection-v0 seed 11)
+        v[k] = max(v[k], min(1.0, v[k - 1] + accel * dt))
         s[k] = s[k - 1] + 0.5 * (v[k] + v[k - 1]) * dt
         if s[k] >= s_end:
             return t[: k + 1], s[: k + 1], v[: k + 1]
@@ -185,7 +227,8 @@ def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel:
 
 def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel: float, margin: float,
                   emergency_decel: float, dt: float = 0.2, t_max: float = 12.0,
-                  max_range: float = 120.0, merge_gap_s: float | None = None) -> JunctionGate | None:
+                  max_range: float = 120.0, merge_gap_s: float | None = None,
+                  approach_decels: tuple[float, ...] = ()) -> JunctionGate | None:
     """Apply the gap-acceptance rule of the module docstring.
 
     Parameters
@@ -210,6 +253,9 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
         Road users farther than this from the ego are ignored [m].
     merge_gap_s : float or None
         Time gap to road users bound for the ego's exit road [s] (None: ``gap_s``).
+    approach_decels : tuple of float
+        Decelerations of the timed approaches to try when the gate is closed (:func:`approach_profile`,
+        gentlest first; :data:`APPROACH_DECELS`); none by default.
 
     Returns
     -------
@@ -230,25 +276,40 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     if not can_stop_before_entry(state, s_entry, s_ego, emergency_decel):
         return JunctionGate(s_entry, s_exit, True, s_stop)
     v0 = max(float(state.ego[3]), 0.0)
-    t, s, _ = _go_profile(path, s_ego, v0, s_exit + half_len + 1.0, accel, dt, t_max)
-    xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
-    head = path.heading_at(s)
+    s_end = s_exit + half_len + 1.0
     ego_half = np.array([half_len + margin, 0.5 * state.ego_width + margin])
     network = state.road.network
     exit_road = _exit_road(state, path)
     merge_gap = gap_s if merge_gap_s is None else merge_gap_s
-    for i, other in enumerate(state.others):
-        if float(np.hypot(*(other.state[:2] - state.ego[:2]))) > max_range:
-            continue
-        # the search handles road users ahead in the ego's own lane and road (followers, leaders)
-        if other.lane_index is not None and other.lane_index[:2] == state.ego_lane_index[:2]:
-            continue
-        for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road, state.dt_sim):
-            o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
-            hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
-            if np.any(hit):
-                return JunctionGate(s_entry, s_exit, False, s_stop, i, float(t[np.argmax(hit)]))
-    return JunctionGate(s_entry, s_exit, True, s_stop)
+    users = [(i, o) for i, o in enumerate(state.others)
+             if float(np.hypot(*(o.state[:2] - state.ego[:2]))) <= max_range
+             # the search handles road users ahead in the ego's own lane and road (followers, leaders)
+             and not (o.lane_index is not None and o.lane_index[:2] == state.ego_lane_index[:2])]
+
+    def first_conflict(t: FloatArray, s: FloatArray) -> tuple[int, float] | None:
+        xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
+        head = path.heading_at(s)
+        for i, other in users:
+            for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road,
+                                                  state.dt_sim):
+                o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
+                hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
+                if np.any(hit):
+                    return i, float(t[np.argmax(hit)])
+        return None
+
+    t, s, _ = _go_profile(path, s_ego, v0, s_end, accel, dt, t_max)
+    conflict = first_conflict(t, s)
+    if conflict is None:
+        return JunctionGate(s_entry, s_exit, True, s_stop)
+    approach = float("nan")
+    if approach_decels:
+        for decel in approach_decels:
+            ta, sa, _ = approach_profile(path, s_ego, v0, s_entry - half_len, s_end, decel, accel, dt, t_max)
+            if first_conflict(ta, sa) is None:
+                approach = float(decel)
+                break
+    return JunctionGate(s_entry, s_exit, False, s_stop, conflict[0], conflict[1], approach)
 
 
 def can_stop_before_entry(state: WorldState, s_entry: float, s_ego: float, emergency_decel: float) -> bool:

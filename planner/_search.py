@@ -58,7 +58,14 @@ from numpy.typing import NDArray
 from mplib import MotionPrimitiveLibrary, wrap_angle
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
-from planner._junction import JunctionGate, can_stop_before_entry, cap_at_stop_line, junction_gate
+from planner._junction import (
+    APPROACH_DECELS,
+    JunctionGate,
+    approach_profile,
+    can_stop_before_entry,
+    cap_at_stop_line,
+    junction_gate,
+)
 from planner._prediction import Prediction, predict_constant_speed, predict_idm, widen_wreck_zone
 from planner._road import (
     ReferencePath,
@@ -212,7 +219,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                         comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
                          margin=config.margin_lat, emergency_decel=config.emergency_decel,
-                         merge_gap_s=config.junction_merge_gap_s)
+                         merge_gap_s=config.junction_merge_gap_s,
+                         approach_decels=APPROACH_DECELS if config.junction_timed_approach else ())
     lanes = nearby_lanes(state.road.network, state.ego[:2], reach)
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
@@ -303,6 +311,17 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                  accel=config.junction_accel)
         if not _plan_collides(ctx, config, go):
             ctx.go_plan = go
+    if gate is not None and not gate.is_open and math.isfinite(gate.approach_decel):
+        # a timed approach passes the gap test: slow down to reach the line as the gap opens, rather than
+        # stopping there and starting again from standstill; the search's own plans still keep the stop line
+        half_len = 0.5 * state.ego_length
+        ta, _, va = approach_profile(path, path.s_ego, max(float(state.ego[3]), 0.0), gate.s_entry - half_len,
+                                     gate.s_exit + half_len + 1.0, gate.approach_decel, config.junction_accel,
+                                     config.dt, config.horizon_s + config.dt)
+        timed = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
+                                    profile=(ta, va))
+        if not _plan_collides(ctx, config, timed):
+            ctx.go_plan = timed
     if gate is not None and not gate.is_open:
         ctx.path = cap_at_stop_line(path, gate.s_stop, config.junction_stop_decel)
         ctx.stop_s = gate.s_stop + 0.3
@@ -534,7 +553,8 @@ class PlanInfo:
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
-                        tau_lateral: float = 1.0, accel: float = 0.0) -> FloatArray:
+                        tau_lateral: float = 1.0, accel: float = 0.0,
+                        profile: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
     """Follow the reference path's centre line with constant deceleration (0: constant speed).
 
     With ``accel > 0`` (and ``decel == 0``) the speed instead rises at ``accel`` up to the path's
@@ -559,6 +579,8 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
         Lateral convergence time constant [s].
     accel : float
         Acceleration towards the reference speed [m/s²], ≥ 0 (used when ``decel`` is 0).
+    profile : (ndarray, ndarray), optional
+        Times [s] and speeds [m/s] to follow instead (a junction's timed approach); the last speed is held.
 
     Returns
     -------
@@ -576,7 +598,10 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
         dist = v0 * tt - 0.5 * decel * tt**2
     s0_arr, r0_arr = path.project(state.ego[None, :2])
     s0, r0 = float(s0_arr[0]), float(r0_arr[0])
-    if decel <= 0 and accel > 0:
+    if profile is not None:
+        v = np.interp(t, profile[0], profile[1])
+        dist = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+    elif decel <= 0 and accel > 0:
         v = np.empty(n)
         dist = np.empty(n)
         v[0], dist[0] = v0, 0.0

@@ -527,3 +527,59 @@ def test_intersection_seed_3526_stays_on_the_road():
     assert not result.metrics["crashed"]
     assert not result.metrics["offroad"]
     assert result.metrics["arrived"]
+
+
+def test_approach_profile_slows_to_the_entry_then_accelerates():
+    """The timed approach: speed falls at ``decel`` down to the floor while the centre is before ``s_front_entry``,
+    then rises at ``accel`` up to the path's reference speed; arc lengths integrate the speeds (trapezoid)."""
+    from planner._junction import APPROACH_FLOOR_MPS, approach_profile
+
+    env, state = _intersection_state()
+    path = _path(state)
+    s_entry, s_exit = junction_span(state, path)
+    s0 = path.s_ego
+    t, s, v = approach_profile(path, s0, 9.0, s_entry - 2.5, s_exit + 5.0, 1.5, 3.0, 0.2, 12.0)
+    np.testing.assert_allclose(np.diff(s), 0.5 * (v[1:] + v[:-1]) * 0.2, atol=1e-12)
+    before = s[:-1] < s_entry - 2.5
+    dv = np.diff(v)
+    assert np.all(dv[before] <= 1e-12) and np.all(dv[before] >= -1.5 * 0.2 - 1e-12)
+    assert v[np.argmax(~before)] >= APPROACH_FLOOR_MPS - 1e-12
+    assert np.all(dv[~before] <= 3.0 * 0.2 + 1e-12) and v[-1] > v[np.argmax(~before)]
+    assert s[-1] >= s_exit + 5.0 and t[-1] < 12.0
+    # from below the floor the ego does not slow down further
+    _, _, v_slow = approach_profile(path, s0, 1.2, s_entry - 2.5, s_exit + 5.0, 1.5, 3.0, 0.2, 12.0)
+    assert v_slow.min() >= 1.2 - 1e-12
+    # from standstill the speed rises at accel, not in one jump to the 1 m/s floor
+    _, _, v_stop = approach_profile(path, s0, 0.0, s_entry - 2.5, s_exit + 5.0, 1.5, 3.0, 0.2, 12.0)
+    assert np.all(np.diff(v_stop) <= 3.0 * 0.2 + 1e-12) and v_stop[1] == pytest.approx(0.6)
+    env.close()
+
+
+def test_closed_gate_offers_a_timed_approach_that_lets_the_crossing_car_pass_first():
+    """A priority car that reaches the crossing when the ego's go profile would: the gate is closed, and a timed
+    approach (slowing at one of ``APPROACH_DECELS``) that reaches the line after the car has passed passes the same
+    gap test, and it is the gentlest such deceleration of the grid. Without approach decelerations none is reported."""
+    from planner._junction import APPROACH_DECELS
+
+    env, state = _intersection_state()
+    path = _path(state)
+    s_entry, _ = junction_span(state, path)
+    lane_index = ("o1", "ir1", 0)
+    lane = state.road.network.get_lane(lane_index)
+    t_ego = (s_entry - path.s_ego) / max(float(state.ego[3]), 1.0)
+
+    def gate_with_car_at(s_other, decels):
+        pos = lane.position(s_other, 0.0)
+        car = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
+                           lane_index=lane_index, target_lane_index=lane_index,
+                           route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+        return junction_gate(dataclasses.replace(state, others=[car]), path, gap_s=0.3, accel=3.0, margin=0.3,
+                             emergency_decel=6.0, approach_decels=decels)
+
+    gate = gate_with_car_at(lane.length - 8.0 * t_ego, APPROACH_DECELS)
+    assert gate is not None and not gate.is_open and gate.approach_decel in APPROACH_DECELS
+    # the gentlest one: every gentler deceleration of the grid still conflicts
+    for d in APPROACH_DECELS[: APPROACH_DECELS.index(gate.approach_decel)]:
+        assert np.isnan(gate_with_car_at(lane.length - 8.0 * t_ego, (d,)).approach_decel)
+    assert np.isnan(gate_with_car_at(lane.length - 8.0 * t_ego, ()).approach_decel)
+    env.close()
