@@ -313,7 +313,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             ctx.go_plan = go
     if gate is not None and not gate.is_open and math.isfinite(gate.approach_decel):
         # a timed approach passes the gap test: slow down to reach the line as the gap opens, rather than
-        # stopping there and starting again from standstill; the search's own plans still keep the stop line
+        # stopping there and starting again from standstill; the search's own plans still keep the stop line.
+        # Rebuilt here on the plan's step (config.dt), finer than the gate's 0.2 s check grid
         half_len = 0.5 * state.ego_length
         ta, _, va = approach_profile(path, path.s_ego, max(float(state.ego[3]), 0.0), gate.s_entry - half_len,
                                      gate.s_exit + half_len + 1.0, gate.approach_decel, config.junction_accel,
