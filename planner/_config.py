@@ -89,8 +89,8 @@ class PlannerConfig:
     junction_merge_gap_s: float = 1.0  # [s] the same, to road users bound for the ego's exit road
     junction_accel: float = 2.5  # [m/s^2] acceleration assumed when checking a junction gap
     junction_stop_decel: float = 3.5  # [m/s^2] braking towards a closed junction gate's stop line
-    # slow down to reach a closed gate's line as its gap opens (planner._junction.approach_profile); an option,
-    # not checked on enough unseen traffic (with 6 m/s² curve speeds it collided on seed 479; for_env)
+    # slow down to reach a closed gate's line as its gap opens (planner._junction.approach_profile); on in the
+    # intersection-v0 preset (for_env), off here so that other configurations keep their checked behaviour
     junction_timed_approach: bool = False
     curvy_radius: float = 60.0  # [m] curves tighter than this ahead make lane following a candidate plan
     # --- RSS (Shalev-Shwartz, Shammah, Shashua 2017; see planner._safety) ----------------------
@@ -133,9 +133,11 @@ class PlannerConfig:
         46% on seeds 50-119, with no collision either way. Tried in mplib 0.6.10 and not kept: 6.0 m/s² (also as
         the edges' hard limit), alone (seeds 0-49: 25 -> 29 arrivals) or with the timed approach
         (``junction_timed_approach``: 25 -> 32, and 26 -> 33 on unseen seeds 3000-3049); both collide on unseen
-        seed 499, where 4.0 does not, and the pair also on 479. The timed approach with 4.0 m/s² (25 -> 28 on
-        seeds 0-49, no collision there nor on 479 and 499) was not checked on more unseen traffic, so it is
-        an option (README, closed loop).
+        seed 499, where 4.0 does not, and the pair also on 479. The timed approach with 4.0 m/s² is the preset
+        since mplib 0.6.11 (``junction_timed_approach=True``: while the gate is closed, slow down to reach the
+        line as the gap opens): arrived 25 -> 28 of seeds 0-49, 103 -> 110 of seeds 0-99 and 400-499, and on
+        unseen seeds 3000-3149 and 5000-5049 78 -> 84, with no collision in any of these 350 episodes nor in 40
+        at ``spawn_probability`` 0.9 (README, closed loop).
 
         ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
         mean and mean ± std) let the ego cross the six lanes to the exit much faster: arrived 12 of seeds 0-49
@@ -160,7 +162,7 @@ class PlannerConfig:
             return cls(w_prior=0.0, w_jerk=0.005, ttc_margin_s=1.5, headway_s=0.4, max_primitives=5,
                        w_progress=3.0, w_speed=0.6, cap_speed_goals=True)
         if env_id == "intersection-v0":
-            return cls(comfort_lat_acc=4.0, junction_accel=3.0)
+            return cls(comfort_lat_acc=4.0, junction_accel=3.0, junction_timed_approach=True)
         return cls()
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> PlannerConfig:

@@ -286,12 +286,23 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
              # the search handles road users ahead in the ego's own lane and road (followers, leaders)
              and not (o.lane_index is not None and o.lane_index[:2] == state.ego_lane_index[:2])]
 
-    def first_conflict(t: FloatArray, s: FloatArray) -> tuple[int, float] | None:
+    # the timed approaches all run on prefixes of one time grid: their road users' hypotheses are predicted once on
+    # the whole grid and sliced (six approaches each predicted on its own grid doubled the gate's share of a plan)
+    t_all: FloatArray = np.arange(int(np.ceil(t_max / dt)) + 1, dtype=np.float64) * dt
+    on_all: dict[int, list[tuple[FloatArray, FloatArray, float]]] = {}
+
+    def first_conflict(t: FloatArray, s: FloatArray, shared: bool = False) -> tuple[int, float] | None:
         xy = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
         head = path.heading_at(s)
+        k = t.shape[0]
         for i, other in users:
-            for o_xy, o_h, stretch in _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road,
-                                                  state.dt_sim):
+            if shared:
+                if i not in on_all:
+                    on_all[i] = _hypotheses(network, other, t_all, accel, gap_s, merge_gap, exit_road, state.dt_sim)
+                hypotheses = [(o_xy[:k], o_h[:k], stretch) for o_xy, o_h, stretch in on_all[i]]
+            else:
+                hypotheses = _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road, state.dt_sim)
+            for o_xy, o_h, stretch in hypotheses:
                 o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
                 hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)
                 if np.any(hit):
@@ -306,7 +317,7 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     if approach_decels:
         for decel in approach_decels:
             ta, sa, _ = approach_profile(path, s_ego, v0, s_entry - half_len, s_end, decel, accel, dt, t_max)
-            if first_conflict(ta, sa) is None:
+            if first_conflict(ta, sa, shared=True) is None:
                 approach = float(decel)
                 break
     return JunctionGate(s_entry, s_exit, False, s_stop, conflict[0], conflict[1], approach)

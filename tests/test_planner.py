@@ -67,8 +67,9 @@ def test_config_for_env_presets():
     assert fast.w_progress == 3.0 and fast.w_speed == 0.6
     assert PlannerConfig.for_env("highway-v0") == fast
     junction = PlannerConfig.for_env("intersection-v0")
-    assert (junction.comfort_lat_acc, junction.junction_accel) == (4.0, 3.0)
-    assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0)
+    assert (junction.comfort_lat_acc, junction.junction_accel, junction.junction_timed_approach) == (4.0, 3.0, True)
+    assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0, junction_timed_approach=True)
+    assert not PlannerConfig().junction_timed_approach
     for env_id in ("merge-v0", "roundabout-v0", "exit-v0", "two-way-v0"):
         assert PlannerConfig.for_env(env_id) == PlannerConfig()
 

@@ -583,3 +583,43 @@ def test_closed_gate_offers_a_timed_approach_that_lets_the_crossing_car_pass_fir
         assert np.isnan(gate_with_car_at(lane.length - 8.0 * t_ego, (d,)).approach_decel)
     assert np.isnan(gate_with_car_at(lane.length - 8.0 * t_ego, ()).approach_decel)
     env.close()
+
+
+def test_intersection_seed_12_arrives_with_the_timed_approach_of_the_preset():
+    """intersection-v0 seed 12, one of the three of seeds 0-49 the timed approach gained (12, 25, 27; none lost):
+    with the gate's go profile alone the ego stops at its line for the crossing traffic and starts again from
+    standstill too late; slowing down to reach the line as the gap opens, it arrives. No collision either way."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    preset = PlannerConfig.for_env("intersection-v0")
+    assert preset.junction_timed_approach
+    timed = EpisodeRunner("intersection-v0", "primitives", bundled_library(), config=preset).run(12).metrics
+    plain = EpisodeRunner("intersection-v0", "primitives", bundled_library(),
+                          config=dataclasses.replace(preset, junction_timed_approach=False)).run(12).metrics
+    assert not timed["crashed"] and not plain["crashed"]
+    assert timed["arrived"] and not plain["arrived"]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 5])
+def test_gate_predictions_on_the_whole_grid_slice_to_those_on_a_prefix(seed):
+    """The timed approaches share their road users' predictions, made once on the gate's whole time grid and sliced
+    to each profile's length: a slice must be the prediction on the shorter grid, for every road user of a real
+    intersection scene (turning, straight-on, standing), to rounding."""
+    from planner._junction import _hypotheses
+
+    env, state = _intersection_state(seed)
+    env.close()
+    t_all = np.arange(61) * 0.2  # the gate's 12 s grid
+    checked = 0
+    for other in state.others:
+        whole = _hypotheses(state.road.network, other, t_all, 3.0, 0.3, 1.0, None, state.dt_sim)
+        for k in (5, 23, 40):
+            prefix = _hypotheses(state.road.network, other, t_all[:k], 3.0, 0.3, 1.0, None, state.dt_sim)
+            assert len(prefix) == len(whole)
+            for (xy_w, h_w, s_w), (xy_p, h_p, s_p) in zip(whole, prefix, strict=True):
+                np.testing.assert_allclose(xy_w[:k], xy_p, rtol=0.0, atol=1e-9)
+                np.testing.assert_allclose(h_w[:k], h_p, rtol=0.0, atol=1e-12)
+                assert s_w == s_p
+                checked += 1
+    assert checked >= 6
