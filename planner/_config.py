@@ -137,7 +137,8 @@ class PlannerConfig:
         since mplib 0.6.11 (``junction_timed_approach=True``: while the gate is closed, slow down to reach the
         line as the gap opens): arrived 25 -> 28 of seeds 0-49, 103 -> 110 of seeds 0-99 and 400-499, and on
         unseen seeds 3000-3149 and 5000-5049 78 -> 84, with no collision in any of these 350 episodes nor in 40
-        at ``spawn_probability`` 0.9 (README, closed loop).
+        at ``spawn_probability`` 0.9. On three later fresh batches (130 episodes) it arrived 85 against 80 and met
+        one collision, seed 5148 at ``spawn_probability`` 0.8, which collides without it too (README, closed loop).
 
         ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
         mean and mean ± std) let the ego cross the six lanes to the exit much faster: arrived 12 of seeds 0-49
