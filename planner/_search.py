@@ -642,6 +642,13 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
         v0 = max(float(ctx.state.ego[3]), 0.0)
         room = ctx.stop_s - ctx.path.s_ego  # [m] the ego's centre may advance this far
         need = v0 * v0 / (2.0 * room) if room > 1e-3 else math.inf
+        if need > cfg.emergency_decel and ctx.gate is not None:
+            # the stop line is out of reach, but the entry, the gate's own commitment boundary, may not be: stop
+            # the front there rather than roll into the junction at comfort_decel (intersection-v0 seed 5148,
+            # unseen: 0.7 m short of the entry at 2.5 m/s the ego needed 6.25 m/s² for the line, rolled in at 2 m/s²,
+            # and was committed at the next decision)
+            room = ctx.gate.s_entry - 0.5 * ctx.state.ego_length - ctx.path.s_ego
+            need = v0 * v0 / (2.0 * room) if room > 1e-3 else math.inf
         if need <= cfg.emergency_decel:
             decels = np.concatenate([[need] if need > cfg.comfort_decel else [], decels[decels > need]])
     for decel in decels.tolist():

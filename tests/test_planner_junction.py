@@ -623,3 +623,40 @@ def test_gate_predictions_on_the_whole_grid_slice_to_those_on_a_prefix(seed):
                 assert s_w == s_p
                 checked += 1
     assert checked >= 6
+
+
+def test_braking_for_a_closed_gate_stops_at_the_entry_when_the_stop_line_is_out_of_reach(toy):
+    """intersection-v0 seed 5148 (unseen): the ego 0.7 m short of the junction entry at 2.5 m/s when the gate
+    closed needed 6.25 m/s² to stop by the stop line, more than ``emergency_decel``, and the braking plan fell back
+    to 2 m/s² and rolled it into the junction. It must stop its front by the entry, the gate's own commitment
+    boundary, when ``emergency_decel`` can."""
+    from planner._junction import can_stop_before_entry
+    from planner._search import braking_plan, build_context
+
+    env, state = _intersection_state()
+    path = _path(state)
+    s_entry, _ = junction_span(state, path)
+    half = 0.5 * state.ego_length
+    s_ego = s_entry - half - 0.6
+    xy = [float(np.interp(s_ego, path.s, path.points[:, c])) for c in (0, 1)]
+    ego = np.array([*xy, float(path.heading_at(np.array([s_ego]))[0]), 2.5])
+    lane_index = ("o1", "ir1", 0)
+    lane = state.road.network.get_lane(lane_index)
+    pos = lane.position(lane.length - 12.0, 0.0)
+    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(lane.length - 12.0), 8.0]), length=5.0,
+                            width=2.0, lane_index=lane_index, target_lane_index=lane_index,
+                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    scene = dataclasses.replace(state, ego=ego, others=[crossing])
+    cfg = PlannerConfig.for_env("intersection-v0")
+    ctx = build_context(scene, cfg, cfg.horizon_s + cfg.dt)
+    assert ctx.gate is not None and not ctx.gate.is_open
+    entry_room = ctx.gate.s_entry - half - ctx.path.s_ego
+    assert entry_room == pytest.approx(0.6, abs=0.05)
+    assert 2.5**2 / (2.0 * (ctx.stop_s - ctx.path.s_ego)) > cfg.emergency_decel  # the stop line is out of reach
+    assert can_stop_before_entry(scene, ctx.gate.s_entry, ctx.path.s_ego, cfg.emergency_decel)
+    plan = braking_plan(ctx, cfg)
+    assert plan is not None and plan[-1, 4] == 0.0
+    s_plan, _ = ctx.path.project(plan[:, 1:3])
+    assert float(np.max(s_plan)) + half <= ctx.gate.s_entry + 0.02  # the front stops by the entry
+    assert float(np.max(np.abs(np.diff(plan[:, 4])))) / cfg.dt <= cfg.emergency_decel + 1e-6
+    env.close()
