@@ -314,12 +314,11 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     if conflict is None:
         return JunctionGate(s_entry, s_exit, True, s_stop)
     approach = float("nan")
-    if approach_decels:
-        for decel in approach_decels:
-            ta, sa, _ = approach_profile(path, s_ego, v0, s_entry - half_len, s_end, decel, accel, dt, t_max)
-            if first_conflict(ta, sa, shared=True) is None:
-                approach = float(decel)
-                break
+    for decel in approach_decels:
+        ta, sa, _ = approach_profile(path, s_ego, v0, s_entry - half_len, s_end, decel, accel, dt, t_max)
+        if first_conflict(ta, sa, shared=True) is None:
+            approach = float(decel)
+            break
     return JunctionGate(s_entry, s_exit, False, s_stop, conflict[0], conflict[1], approach)
 
 

@@ -92,6 +92,18 @@ def _path(state):
                           comfort_lat_acc=cfg.comfort_lat_acc, comfort_decel=cfg.comfort_decel)
 
 
+#: the route of the priority car these tests put on the horizontal road (o1 -> ir1), turning right across the ego
+CROSSING_ROUTE = [("o1", "ir1", 0), ("ir1", "il3", None), ("il3", "o3", None)]
+
+
+def _car_on(state, lane_index, s_other, speed, route=None):
+    """An ``OtherVehicle`` (5 m x 2 m) on the centre line of ``lane_index`` at arc length ``s_other``, along it."""
+    lane = state.road.network.get_lane(lane_index)
+    pos = lane.position(s_other, 0.0)
+    return OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), speed]), length=5.0, width=2.0,
+                        lane_index=lane_index, target_lane_index=lane_index, route=route)
+
+
 def test_junction_span_on_intersection_and_none_on_highway():
     env, state = _intersection_state()
     path = _path(state)
@@ -122,11 +134,7 @@ def test_gate_closes_for_a_crossing_vehicle_and_opens_without_traffic():
     lane_index = ("o1", "ir1", 0)
     lane = state.road.network.get_lane(lane_index)
     t_ego = (s_entry - path.s_ego) / max(float(state.ego[3]), 1.0)
-    s_other = lane.length - 8.0 * t_ego
-    pos = lane.position(s_other, 0.0)
-    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
-                            lane_index=lane_index, target_lane_index=lane_index,
-                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    crossing = _car_on(state, lane_index, lane.length - 8.0 * t_ego, 8.0, CROSSING_ROUTE)
     busy = dataclasses.replace(state, others=[crossing])
     gate = junction_gate(busy, path, gap_s=1.0, accel=2.5, margin=0.3, emergency_decel=6.0)
     assert gate is not None and not gate.is_open and gate.blocker == 0 and gate.conflict_t > 0
@@ -155,10 +163,7 @@ def test_closed_gate_keeps_plans_behind_the_stop_line(toy):
     s_entry, _ = junction_span(state, path)
     lane_index = ("o1", "ir1", 0)
     lane = state.road.network.get_lane(lane_index)
-    pos = lane.position(lane.length - 25.0, 0.0)
-    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(lane.length - 25.0), 8.0]), length=5.0,
-                            width=2.0, lane_index=lane_index, target_lane_index=lane_index,
-                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    crossing = _car_on(state, lane_index, lane.length - 25.0, 8.0, CROSSING_ROUTE)
     busy = dataclasses.replace(state, others=[crossing])
     planner = PrimitivePlanner(toy)
     traj = planner.plan(busy)
@@ -332,10 +337,7 @@ def _gate_over_approach(state, path, lane_index, route, **kw):
     lane = state.road.network.get_lane(lane_index)
     out = []
     for d in np.arange(60.0, 0.0, -0.5):
-        s_other = lane.length - d
-        pos = lane.position(s_other, 0.0)
-        other = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
-                             lane_index=lane_index, target_lane_index=lane_index, route=route)
+        other = _car_on(state, lane_index, lane.length - d, 8.0, route)
         gate = junction_gate(dataclasses.replace(state, others=[other]), path, gap_s=0.3, accel=2.5, margin=0.3,
                              emergency_decel=6.0, **kw)
         out.append(gate.is_open)
@@ -374,14 +376,9 @@ def test_gate_takes_a_car_standing_in_the_junction_for_one_about_to_move_off():
     xy = path0.points[np.searchsorted(path0.s, s_entry - 6.0)]
     state = dataclasses.replace(state, ego=np.array([xy[0], xy[1], state.ego[2], 0.0]))  # waiting at the line
     path = _path(state)
-    net = state.road.network
 
     def gate_open(lane_index, s_other):
-        lane = net.get_lane(lane_index)
-        pos = lane.position(s_other, 0.0)
-        other = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 0.0]), length=5.0, width=2.0,
-                             lane_index=lane_index, target_lane_index=lane_index,
-                             route=[lane_index, *routes[lane_index]])
+        other = _car_on(state, lane_index, s_other, 0.0, [lane_index, *routes[lane_index]])
         return junction_gate(dataclasses.replace(state, others=[other]), path, gap_s=0.3, accel=3.0, margin=0.3,
                              emergency_decel=6.0).is_open
 
@@ -569,10 +566,7 @@ def test_closed_gate_offers_a_timed_approach_that_lets_the_crossing_car_pass_fir
     t_ego = (s_entry - path.s_ego) / max(float(state.ego[3]), 1.0)
 
     def gate_with_car_at(s_other, decels):
-        pos = lane.position(s_other, 0.0)
-        car = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(s_other), 8.0]), length=5.0, width=2.0,
-                           lane_index=lane_index, target_lane_index=lane_index,
-                           route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+        car = _car_on(state, lane_index, s_other, 8.0, CROSSING_ROUTE)
         return junction_gate(dataclasses.replace(state, others=[car]), path, gap_s=0.3, accel=3.0, margin=0.3,
                              emergency_decel=6.0, approach_decels=decels)
 
@@ -642,10 +636,7 @@ def test_braking_for_a_closed_gate_stops_at_the_entry_when_the_stop_line_is_out_
     ego = np.array([*xy, float(path.heading_at(np.array([s_ego]))[0]), 2.5])
     lane_index = ("o1", "ir1", 0)
     lane = state.road.network.get_lane(lane_index)
-    pos = lane.position(lane.length - 12.0, 0.0)
-    crossing = OtherVehicle(state=np.array([pos[0], pos[1], lane.heading_at(lane.length - 12.0), 8.0]), length=5.0,
-                            width=2.0, lane_index=lane_index, target_lane_index=lane_index,
-                            route=[lane_index, ("ir1", "il3", None), ("il3", "o3", None)])
+    crossing = _car_on(state, lane_index, lane.length - 12.0, 8.0, CROSSING_ROUTE)
     scene = dataclasses.replace(state, ego=ego, others=[crossing])
     cfg = PlannerConfig.for_env("intersection-v0")
     ctx = build_context(scene, cfg, cfg.horizon_s + cfg.dt)
