@@ -144,8 +144,9 @@ def approach_profile(path: ReferencePath, s0: float, v0: float, s_front_entry: f
     """Return times, arc lengths and speeds of a timed approach, until ``s_end`` (or ``t_max``).
 
     The ego slows at ``decel`` (not below :data:`APPROACH_FLOOR_MPS`, nor below its current speed if that is
-    lower) while its centre is before ``s_front_entry`` (the centre's arc length when the front reaches the
-    entry), then accelerates at ``accel`` up to the path's reference speed, as :func:`_go_profile` does.
+    lower; faster, at up to ``max(decel, accel)``, down to the path's reference speed where it is above it) while its
+    centre is before ``s_front_entry`` (the centre's arc length when the front reaches the entry), then accelerates
+    at ``accel`` up to the path's reference speed, as :func:`_go_profile` does.
     """
     n = int(np.ceil(t_max / dt)) + 1
     t: FloatArray = np.arange(n, dtype=np.float64) * dt
@@ -156,7 +157,9 @@ def approach_profile(path: ReferencePath, s0: float, v0: float, s_front_entry: f
     for k in range(1, n):
         v_ref = float(path.speed_at(s[k - 1]))
         if s[k - 1] < s_front_entry:
-            v[k] = min(max(v[k - 1] - decel * dt, floor), v_ref)
+            # down to the reference speed at ``accel`` at most, as after the entry: an ego above the lane's limit
+            # (11.2 m/s against 10) dropped to it in one 0.1 s step, an 11.6 m/s² frame (intersection-v0 seed 39)
+            v[k] = max(min(max(v[k - 1] - decel * dt, floor), v_ref), v[k - 1] - max(decel, accel) * dt)
         else:
             v[k] = min(v[k - 1] + accel * dt, max(v_ref, v[k - 1] - accel * dt))
         # at least 1 m/s, as the go profile, but reached at ``accel``: the profile is also driven (a jump from

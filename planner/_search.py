@@ -66,10 +66,11 @@ from planner._junction import (
     cap_at_stop_line,
     junction_gate,
 )
-from planner._prediction import Prediction, predict_constant_speed, predict_idm, widen_wreck_zone
+from planner._prediction import Prediction, _in_range, predict_constant_speed, predict_idm, widen_wreck_zone
 from planner._road import (
     ReferencePath,
     _wrap,
+    inside_junction,
     lane_gaps,
     lane_heading,
     lane_local,
@@ -97,6 +98,11 @@ IntArray = NDArray[np.intp]
 #: them (at 15 Hz, every 1/15 s, a multiple of 1/30 s), and where the closest lane changes between two samples
 #: the centre can leave it by about 1 cm (roundabout-v0 seed 44)
 CLOSEST_RULE_SUBSTEPS = 3
+#: a lane-following plan's lateral offset to the centre line decays over ``max(tau_lateral * v0, CENTRING_MIN_M)``
+#: metres of travel [m]: from 1.75 m (half a lane) off, at most 19 degrees of heading, on a curve of radius 14 m or
+#: more (highway-env's steering limit allows 2.9 m). 10 m was tried: centring that slowly, the curve candidate on
+#: roundabout-v0 seed 1914 failed its checks, and the ego stopped on the ring and was run into
+CENTRING_MIN_M = 5.0
 
 
 @dataclass
@@ -116,6 +122,9 @@ class SearchContext:
     exempt_follower : ndarray of bool, shape (N,)
         Road users behind the ego in its own lane (they brake for it; not checked while the ego stays in
         that lane).
+    branching : ndarray of bool, shape (N,)
+        Followers on the lane before the ego's whose route leaves it for another branch (``_branches_off``): never
+        exempt, since highway-env's IDM does not see the ego from another lane.
     lane_boxes : ndarray of shape (L, 4)
         Axis-aligned boxes ``[xmin, ymin, xmax, ymax]`` [m] around each nearby lane, inflated by its half
         width and a vehicle length (a cheap pre-test of the lane queries).
@@ -128,6 +137,9 @@ class SearchContext:
         The junction gate of this decision.
     go_plan : ndarray of shape (n, 5) or None
         Collision-free go profile through an open junction gate (see ``PrimitivePlanner._junction_go``).
+    way_out : ndarray of shape (n, 5) or None
+        Inside a junction and off the route's lane: the go profile along the ego's own lane, collision-free; used
+        where ``go_plan`` is missing or leaves the road.
     route_path : ReferencePath or None
         The lanes the route needs (:func:`planner._road.route_lanes`); the route cost measures the distance to
         it. ``path`` where the route's roads join lane to lane.
@@ -153,11 +165,13 @@ class SearchContext:
     lanes: list[tuple[tuple[str, str, int], object]]
     prediction: Prediction
     exempt_follower: NDArray[np.bool_]
+    branching: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     lane_boxes: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
     lane_geometry: FloatArray | None = None
     stop_s: float = math.inf
     gate: JunctionGate | None = None
     go_plan: FloatArray | None = None
+    way_out: FloatArray | None = None
     route_path: ReferencePath | None = None
     rss_allow: FloatArray | None = None
     rss: RSSParams | None = None
@@ -228,6 +242,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     prediction = widen_wreck_zone(predict(state, times, max_range=config.perception_range), state.ego[:2],
                                   float(state.ego[2]), np.array([state.ego_length, state.ego_width]) / 2.0)
     exempt = np.zeros(prediction.n, dtype=bool)
+    kept = _in_range(state, config.perception_range)  # the prediction's rows
+    branching = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
     s_ego, _ = lane_local(ego_lane, state.ego[:2])
     ego_index = state.ego_lane_index
@@ -254,6 +270,12 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             behind = behind or (len(network.graph.get(li[1], {})) == 1 and _follows_into(
                 network.get_lane(li), ego_lane, prediction.xy[i, 0], float(prediction.heading[i, 0]),
                 float(s_ego) - 0.5 * (state.ego_length + prediction.length[i])))
+            # where its lane branches (a junction's entry), a follower whose route takes another branch does not
+            # brake for the ego: highway-env's IDM sees a car on its own lane's geometry only (intersection-v0 seed
+            # 5148 at spawn_probability 0.8, unseen: a right-turner from the ego's entry lane, exempt as its
+            # follower, clipped the rear of the ego standing at the fork behind a slow car on its left turn)
+            branching[i] = _branches_off(network, li, kept[i].route, ego_index)
+            behind = behind and not branching[i]
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     shared = shared_opposite_lanes(state.road.network)
@@ -272,7 +294,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                   margin_lat=config.margin_lat, rss=rss,
                                   pred_frame0=None if prediction.frame is None else prediction.frame[:, 0])
     ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
-                        exempt_follower=exempt, lane_boxes=boxes,
+                        exempt_follower=exempt, branching=branching, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
                         rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes), contraflow=contraflow)
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
@@ -293,16 +315,25 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # not see it), so clear it unless the go plan runs into a road user ahead of or beside the ego; those
             # behind are left to brake for it. A committed ego left to the search used to creep in at 2 m/s and
             # stop inside (intersection-v0 seed 103, rear-ended by a right-turner from its own entry)
-            heading = float(state.ego[2])
-            rel = prediction.xy[:, 0] - state.ego[None, :2]
-            behind = rel @ np.array([math.cos(heading), math.sin(heading)]) < 0.0
-            clear = replace(ctx, exempt_follower=exempt | behind, rss=None)
+            clear = _ahead_only(ctx)
             if not _plan_collides(clear, config, go):
                 ctx.go_plan = go
             else:
                 follow = _following_go_plan(state, path, prediction, config, go)
                 if follow is not None and not _plan_collides(clear, config, follow):
                     ctx.go_plan = follow
+        if (inside_junction(state.road.network, state.ego_lane_index)
+                and state.ego_lane_index[:2] not in {li[:2] for li in path.lane_indices}):
+            # off the route's lane inside the junction (after the off-route fallback): the go plan back onto the
+            # route's arc may not be drivable from here, so the way out along the ego's own lane is a candidate too
+            # (see PrimitivePlanner._junction_go)
+            own = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], None, reach,
+                                 target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
+                                 comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+            out = lane_following_plan(state, own, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
+                                      accel=config.junction_accel)
+            if not _plan_collides(_ahead_only(ctx), config, out):
+                ctx.way_out = out
     elif gate is None and _curvy(path, config.curvy_radius):
         # tight curves ahead (roundabouts, turns): the library's turn primitives were learned at low speed
         # and slow the ego down well below the curve speed; following the centre line at the reference speed
@@ -447,6 +478,29 @@ def _following_go_plan(state: WorldState, path: ReferencePath, prediction: Predi
     return out
 
 
+def _branches_off(network: object, lane_index: tuple, route: list | None, ego_index: tuple) -> bool:
+    """Whether a road user on ``lane_index`` leaves it, by its route, for a lane that is not the ego's lane.
+
+    Only where the lane's end node branches; a road user without a route (or whose route does not say) does not.
+    """
+    if not route or len(network.graph.get(lane_index[1], {})) < 2:  # type: ignore[attr-defined]
+        return False
+    nxt = next((r for r in route if r[0] == lane_index[1]), None)
+    return nxt is not None and nxt[1] != ego_index[1]
+
+
+def _ahead_only(ctx: SearchContext) -> SearchContext:
+    """``ctx`` with the road users behind the ego exempt and without RSS: the check of a plan out of a junction.
+
+    Followers that branch off at the ego's junction entry (``SearchContext.branching``) stay checked: they do not brake
+    for the ego.
+    """
+    heading = float(ctx.state.ego[2])
+    rel = ctx.prediction.xy[:, 0] - ctx.state.ego[None, :2]
+    behind = (rel @ np.array([math.cos(heading), math.sin(heading)]) < 0.0) & ~ctx.branching
+    return replace(ctx, exempt_follower=ctx.exempt_follower | behind, rss=None)
+
+
 def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> bool:
     """Whether one plan ``(n, 5)`` (t from 0 on the prediction grid) fails the search's collision check."""
     pred = ctx.prediction
@@ -540,6 +594,8 @@ class PlanInfo:
         The go profile through an open junction gate replaced the search plan.
     braking : bool
         No plan reached the horizon and an in-lane braking plan was returned instead.
+    way_out : bool
+        The go profile along the ego's own lane (``SearchContext.way_out``) replaced the search plan.
     sequence : list of (primitive index, Δθ, Δv, T)
         The primitives of the returned plan.
     """
@@ -551,6 +607,7 @@ class PlanInfo:
     sequence: list[tuple[int, float, float, float]] = field(default_factory=list)
     junction_go: bool = False
     braking: bool = False
+    way_out: bool = False
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
@@ -561,8 +618,9 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
     With ``accel > 0`` (and ``decel == 0``) the speed instead rises at ``accel`` up to the path's
     reference speed and then follows it.
 
-    The lateral offset to the centre line decays with time constant ``tau_lateral`` and the initial
-    heading error with half of it, so the plan starts exactly at the ego state.
+    The lateral offset to the centre line decays over the distance travelled, with length constant
+    ``max(tau_lateral * v0, CENTRING_MIN_M)``, and the initial heading error over half of it, so the plan starts
+    exactly at the ego state, and moves sideways and turns only as it moves on (standing, it stands still).
 
     Parameters
     ----------
@@ -577,7 +635,7 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
     dt : float
         Sample step [s].
     tau_lateral : float
-        Lateral convergence time constant [s].
+        Lateral convergence time at the initial speed [s] (see :data:`CENTRING_MIN_M`).
     accel : float
         Acceleration towards the reference speed [m/s²], ≥ 0 (used when ``decel`` is 0).
     profile : (ndarray, ndarray), optional
@@ -618,13 +676,18 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
     pts = np.column_stack([np.interp(s, path.s, path.points[:, 0]), np.interp(s, path.s, path.points[:, 1])])
     beyond = np.maximum(s - path.s[-1], 0.0)  # past the path's end: straight on
     pts += beyond[:, None] * np.column_stack([np.cos(h), np.sin(h)])
-    decay = np.exp(-t / tau_lateral)
+    # over distance, not time: a car moves sideways and turns only as it moves on. Decaying over time, a plan from
+    # standstill turned the ego 63 degrees and slid it 1.16 m sideways in 0.4 s while it stood in the junction
+    # (intersection-v0 seed 3526), and an emergency stop at walking pace swung its nose by up to 33 degrees
+    # (exit-v0 seed 3905, three heading goals per primitive). At constant speed v0 >= CENTRING_MIN_M / tau_lateral
+    # it is the same decay as over time
+    reach = max(tau_lateral * v0, CENTRING_MIN_M)  # [m]
+    decay = np.exp(-dist / reach)
     r = r0 * decay
     pts += r[:, None] * np.column_stack([-np.sin(h), np.cos(h)])
-    dr_dt = -r0 * decay / tau_lateral
-    theta = h + np.arctan2(dr_dt, np.maximum(v, 0.5))
+    theta = h + np.arctan2(-r / reach, 1.0)
     theta += 2.0 * np.pi * np.round((th0 - theta[0]) / (2.0 * np.pi))
-    theta += (th0 - theta[0]) * np.exp(-t / (0.5 * tau_lateral))
+    theta += (th0 - theta[0]) * np.exp(-dist / (0.5 * reach))
     pts += (np.array([x0, y0]) - pts[0]) * decay[:, None]
     return np.column_stack([t, pts, theta, v])
 
@@ -819,12 +882,17 @@ class PrimitivePlanner:
         travels less far within the horizon.
         """
         go = ctx.go_plan
-        if go is None:
-            return traj
-        if ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
+        if go is not None and ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
             # the candidate leaves the road as highway-env judges it: the curve candidate (roundabout seed 44), and
             # at a junction the go plan from off its route's lane (intersection-v0 seed 3526, unseen: standing on
             # the straight lane after the off-route fallback, it steered back towards the turn's arc off the road)
+            go = None
+        if go is None and ctx.way_out is not None and not (
+                ctx.closest_rule and not self._stays_on_closest(ctx.way_out[None], None)[0]):
+            # off the route's lane inside the junction: leave it along the ego's own lane rather than stand in it
+            # (3526 again, once plans no longer slide a standing ego sideways: it stood there for the last 5 s)
+            go = ctx.way_out
+        if go is None:
             return traj
         if traj is not None:
             k = min(go.shape[0], traj.shape[0]) - 1
@@ -836,6 +904,7 @@ class PrimitivePlanner:
             if d_plan >= d_go - 1.0 and not slower:
                 return traj
         info.junction_go = True
+        info.way_out = go is ctx.way_out
         return go
 
     def _initial_rates(self, state: WorldState) -> FloatArray:

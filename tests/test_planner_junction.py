@@ -510,20 +510,42 @@ def test_intersection_seed_448_waits_for_the_car_that_brakes_behind_a_yield_rele
     assert result.metrics["emergency_plans"] == 0
 
 
-def test_intersection_seed_3526_stays_on_the_road():
+def test_intersection_seed_3526_stays_on_the_road_and_moves_only_as_it_travels():
     """intersection-v0 seed 3526 (found on seeds 3500-3549 with mplib 0.6.7's code): committed to its left turn, the
     ego found every edge along the route and braking in lane colliding with predicted crossing traffic (5.2 s), took
     the off-route fallback's straight lane (``keep_route=False``) and stopped in the junction centre. At 7.2 s the
     junction go plan, then not checked by highway-env's on-road rule at a junction (the curve candidate was), steered
-    it back towards the turn's arc from standstill and off the road as highway-env judges it. Now the go plan must
-    stay on the road there too: no collision, on the road, and it still arrives."""
+    it back towards the turn's arc from standstill and off the road as highway-env judges it. mplib 0.6.8 checked the
+    go plan with that rule, and the ego arrived, but only because a braking plan centred over time turned it 63
+    degrees and slid it 1.16 m sideways in 0.4 s while it stood. Since mplib 0.6.12 plans centre over distance and,
+    off the route's lane inside the junction, the way out along the ego's own lane is a candidate too: no collision,
+    on the road, it arrives, and it never moves while standing."""
     from mplib import bundled_library
     from sim import EpisodeRunner
+    from sim._evaluate import _arrived
 
-    result = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(3526)
-    assert not result.metrics["crashed"]
-    assert not result.metrics["offroad"]
-    assert result.metrics["arrived"]
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library())
+    driver, planner = runner.driver, runner.planner
+    driver.reset(seed=3526)
+    planner.reset()
+    crashed = offroad = False
+    slides = []
+    while driver.time < runner.limit - 1e-9:
+        state = driver.world_state()
+        plan = planner.plan(state)
+        result = driver.follow(plan, runner.period)
+        crashed |= result.crashed
+        offroad |= result.offroad
+        after = driver.world_state().ego
+        held = plan[plan[:, 0] <= runner.period + 1e-9]
+        if state.ego[3] < 0.05 and float(np.max(held[:, 4])) < 0.05:  # standing, and planned to stand
+            turn = abs(float((after[2] - state.ego[2] + np.pi) % (2.0 * np.pi) - np.pi))
+            slides.append((float(np.hypot(*(after[:2] - state.ego[:2]))), turn))
+        if result.crashed or result.terminated or result.truncated:
+            break
+    assert not crashed and not offroad
+    assert _arrived(driver, "intersection-v0")
+    assert all(d < 1e-6 and turn < 1e-6 for d, turn in slides), slides
 
 
 def test_approach_profile_slows_to_the_entry_then_accelerates():
@@ -549,6 +571,12 @@ def test_approach_profile_slows_to_the_entry_then_accelerates():
     # from standstill the speed rises at accel, not in one jump to the 1 m/s floor
     _, _, v_stop = approach_profile(path, s0, 0.0, s_entry - 2.5, s_exit + 5.0, 1.5, 3.0, 0.2, 12.0)
     assert np.all(np.diff(v_stop) <= 3.0 * 0.2 + 1e-12) and v_stop[1] == pytest.approx(0.6)
+    # above the path's reference speed (10 m/s here) it comes down at accel, not in one step (intersection-v0 seed
+    # 39: 11.2 m/s to 10 in 0.1 s, an 11.6 m/s² frame)
+    assert float(path.speed_at(s0)) == pytest.approx(10.0)
+    _, _, v_fast = approach_profile(path, s0, 11.2, s_entry - 2.5, s_exit + 5.0, 0.5, 3.0, 0.1, 12.0)
+    assert np.all(np.diff(v_fast) >= -3.0 * 0.1 - 1e-12)
+    np.testing.assert_allclose(v_fast[1:5], [10.9, 10.6, 10.3, 10.0], atol=1e-12)
     env.close()
 
 
@@ -579,18 +607,19 @@ def test_closed_gate_offers_a_timed_approach_that_lets_the_crossing_car_pass_fir
     env.close()
 
 
-def test_intersection_seed_12_arrives_with_the_timed_approach_of_the_preset():
-    """intersection-v0 seed 12, one of the three of seeds 0-49 the timed approach gained (12, 25, 27; none lost):
-    with the gate's go profile alone the ego stops at its line for the crossing traffic and starts again from
-    standstill too late; slowing down to reach the line as the gap opens, it arrives. No collision either way."""
+def test_intersection_seed_25_arrives_with_the_timed_approach_of_the_preset():
+    """intersection-v0 seed 25, which the timed approach gained in mplib 0.6.11 (with 12 and 27; none lost) and still
+    gains with 0.6.12's physical plans (12 then no longer arrives either way, 27 arrives both ways): with the gate's
+    go profile alone the ego stops at its line for the crossing traffic and starts again from standstill too late;
+    slowing down to reach the line as the gap opens, it arrives. No collision either way."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     preset = PlannerConfig.for_env("intersection-v0")
     assert preset.junction_timed_approach
-    timed = EpisodeRunner("intersection-v0", "primitives", bundled_library(), config=preset).run(12).metrics
+    timed = EpisodeRunner("intersection-v0", "primitives", bundled_library(), config=preset).run(25).metrics
     plain = EpisodeRunner("intersection-v0", "primitives", bundled_library(),
-                          config=dataclasses.replace(preset, junction_timed_approach=False)).run(12).metrics
+                          config=dataclasses.replace(preset, junction_timed_approach=False)).run(25).metrics
     assert not timed["crashed"] and not plain["crashed"]
     assert timed["arrived"] and not plain["arrived"]
 
@@ -651,3 +680,44 @@ def test_braking_for_a_closed_gate_stops_at_the_entry_when_the_stop_line_is_out_
     assert float(np.max(s_plan)) + half <= ctx.gate.s_entry + 0.02  # the front stops by the entry
     assert float(np.max(np.abs(np.diff(plan[:, 4])))) / cfg.dt <= cfg.emergency_decel + 1e-6
     env.close()
+
+
+@pytest.mark.parametrize("turn, exempt", [("il3", False), ("il1", True), (None, True)])
+def test_a_follower_that_branches_off_at_the_ego_entry_is_not_exempt(turn, exempt):
+    """intersection-v0 seed 5148 at ``spawn_probability`` 0.8 (unseen): the ego stood inside the junction at the fork,
+    behind a slow car on its left turn, and a right-turner from its own entry lane clipped its rear at 7.7 m/s. As
+    a follower on the lane before the ego's it was exempt from the collision check (followers brake for the ego),
+    but highway-env's IDM sees only cars on its own lane's geometry, and its lane had branched off. Planted: the ego
+    standing 3 m into its left turn (``ir0 -> il1``), a car 6 m before the entry at 8 m/s. Turning right it stays
+    checked, in the search and in the check of plans out of the junction; going the ego's way, or without a route,
+    it is exempt as before."""
+    from planner._search import _ahead_only, build_context
+
+    env, state = _intersection_state()
+    network = state.road.network
+    turn_lane = network.get_lane(("ir0", "il1", 0))
+    pos = turn_lane.position(3.0, 0.0)
+    ego = np.array([pos[0], pos[1], turn_lane.heading_at(3.0), 0.0])
+    entry = ("o0", "ir0", 0)
+    route = None if turn is None else [entry, ("ir0", turn, None), (turn, "o" + turn[-1], None)]
+    follower = _car_on(state, entry, network.get_lane(entry).length - 6.0, 8.0, route)
+    scene = dataclasses.replace(state, ego=ego, ego_lane_index=("ir0", "il1", 0), others=[follower])
+    cfg = PlannerConfig.for_env("intersection-v0")
+    ctx = build_context(scene, cfg, cfg.horizon_s + cfg.dt)
+    assert bool(ctx.exempt_follower[0]) is exempt
+    assert bool(ctx.branching[0]) is not exempt
+    assert bool(_ahead_only(ctx).exempt_follower[0]) is exempt
+    env.close()
+
+
+def test_intersection_seed_5148_at_spawn_08_has_no_collision_at_the_fork():
+    """Closed loop for the planted scene above: intersection-v0 seed 5148 at ``spawn_probability`` 0.8 (unseen, found
+    in mplib 0.6.11) collided at the fork with 0.6.10's and 0.6.11's code. With the right-turner checked, the ego
+    stops short of its sweep, and the right-turner slows behind it (to 0.4 m/s)."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("intersection-v0", "primitives", bundled_library(),
+                            env_config={"spawn_probability": 0.8}).run(5148).metrics
+    assert not metrics["crashed"], metrics["crash"]
+    assert not metrics["offroad"]

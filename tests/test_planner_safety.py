@@ -831,3 +831,43 @@ def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 4}).run(3926).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
+
+
+@pytest.mark.parametrize("v0", [0.0, 1.5, 4.0, 20.0])
+def test_a_braking_plan_centres_over_distance_not_time(base_state, v0):
+    """A lane-following plan moves sideways and turns only as it moves on. Centred over time, a plan from standstill
+    turned a standing ego 63 degrees and slid it 1.16 m in 0.4 s (intersection-v0 seed 3526), and an emergency stop
+    at walking pace swung the nose by up to 33 degrees (exit-v0 seed 3905). Analytically, the offset decays as
+    exp(-s / L) over the distance s travelled, L = max(v0 · 1 s, CENTRING_MIN_M), and the heading blends from the
+    ego's into the offset curve's slope over L / 2."""
+    from planner._search import CENTRING_MIN_M, lane_following_plan
+
+    offset = 1.2  # [m] left of lane 1's centre line (y = 4)
+    state = _scene(base_state, (100.0, 4.0 + offset, 0.0, v0), [])
+    cfg = PlannerConfig()
+    ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
+    plan = lane_following_plan(state, ctx.path, decel=6.0, horizon_s=4.0, dt=0.1)
+    np.testing.assert_allclose(plan[0, 1:4], state.ego[:3], atol=1e-9)  # starts at the ego state
+    travelled = plan[:, 1] - plan[0, 1]
+    np.testing.assert_allclose(travelled[-1], v0 * v0 / 12.0, atol=1e-6)  # straight road: stops after v0²/2a
+    reach = max(1.0 * v0, CENTRING_MIN_M)
+    np.testing.assert_allclose(plan[:, 2] - 4.0, offset * np.exp(-travelled / reach), atol=1e-9)
+    slope = np.arctan(-(plan[:, 2] - 4.0) / reach)
+    np.testing.assert_allclose(plan[:, 3], slope - slope[0] * np.exp(-travelled / (0.5 * reach)), atol=1e-9)
+    stopped = plan[:, 4] == 0.0
+    assert np.ptp(plan[stopped, 1]) == 0.0 and np.ptp(plan[stopped, 2]) == 0.0 and np.ptp(plan[stopped, 3]) == 0.0
+    if v0 == 0.0:  # standing: the plan stands still
+        np.testing.assert_array_equal(plan[:, 1:4], np.broadcast_to(state.ego[:3], (plan.shape[0], 3)))
+
+
+def test_a_constant_speed_plan_centres_as_over_time(base_state):
+    """At a constant speed v0 >= CENTRING_MIN_M / tau_lateral, centring over distance is the old decay over time:
+    offset r0 · exp(-t / tau_lateral)."""
+    from planner._search import lane_following_plan
+
+    state = _scene(base_state, (100.0, 4.0 - 0.8, 0.0, 20.0), [])
+    cfg = PlannerConfig()
+    ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
+    plan = lane_following_plan(state, ctx.path, decel=0.0, horizon_s=4.0, dt=0.1, tau_lateral=1.0)
+    np.testing.assert_allclose(plan[:, 1] - plan[0, 1], 20.0 * plan[:, 0], atol=1e-9)
+    np.testing.assert_allclose(plan[:, 2] - 4.0, -0.8 * np.exp(-plan[:, 0]), atol=1e-9)
