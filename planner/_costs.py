@@ -18,10 +18,9 @@ time-to-collision margin      max over time and vehicles of (TTC_margin − TTC)
 log-prior                     −log λ_m − log N(v₀; v_init_mean, v_init_std)                    nat
 ============================  ==============================================================  ==========
 
-Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |ω| ≤ max_curvature · v +
-``OMEGA_STANDSTILL`` below 1 m/s (at every speed: no turning on the spot), the centre of the ego within some lane
-(|r| ≤ width / 2 + offroad_margin, highway-env's ``on_lane`` rule), and no overlap of the ego box with any inflated
-predicted box.
+Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |ω| / v ≤ max_curvature
+(for v > 1 m/s), the centre of the ego within some lane (|r| ≤ width / 2 + offroad_margin, highway-env's
+``on_lane`` rule), and no overlap of the ego box with any inflated predicted box.
 """
 
 from __future__ import annotations
@@ -41,10 +40,7 @@ from planner._safety import (
     stopping_distance_one,
 )
 
-__all__ = ["integral", "kinematic_terms", "interaction_terms", "OMEGA_STANDSTILL"]
-
-#: [rad/s] heading rate an edge may have beyond ``max_curvature · v`` below 1 m/s: 0.008 rad per 0.4 s at standstill
-OMEGA_STANDSTILL = 0.02
+__all__ = ["integral", "kinematic_terms", "interaction_terms"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -117,12 +113,8 @@ def kinematic_terms(traj: FloatArray, yd: FloatArray, valid: BoolArray, dt: floa
     v = traj[..., 4]
     omega = yd[..., 0]
     lat_acc = v * omega
-    # |ω| ≤ max_curvature · v at every speed: a car turns only as it moves on. Until mplib 0.6.12 the limit held above
-    # 1 m/s only, and edges from (nearly) standstill turned the ego by up to 8 degrees while it moved 3 mm
-    # (intersection-v0 seeds 3, 17 and 36). Below 1 m/s, OMEGA_STANDSTILL is the rounding left to a standing start
-    slack = np.where(v > 1.0, 0.0, OMEGA_STANDSTILL)
-    turning = np.abs(omega) > max_curvature * np.maximum(v, 0.0) + slack
-    bad = (np.abs(lat_acc) > max_lat_acc) | turning
+    curvature = np.where(v > 1.0, np.abs(omega) / np.maximum(v, 1.0), 0.0)
+    bad = (np.abs(lat_acc) > max_lat_acc) | (curvature > max_curvature)
     feasible = ~np.any(bad & valid, axis=1)
     if v.shape[1] > 1 and (np.isfinite(max_accel) or np.isfinite(max_brake)):
         dv = np.diff(v, axis=1) / dt

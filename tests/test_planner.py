@@ -427,25 +427,6 @@ def test_integral_and_kinematic_terms():
     np.testing.assert_allclose(integral(np.ones((1, 5)), np.array([[1, 1, 0, 0, 0]], bool), 0.5), [1.0])
 
 
-@pytest.mark.parametrize("v, omega, ok", [(0.0, 0.0, True), (0.0, 0.019, True), (0.0, 0.05, False),
-                                           (0.5, 0.11, True), (0.5, 0.13, False), (3.0, 0.6, True), (3.0, 0.63, False)])
-def test_edges_turn_only_as_they_move(v, omega, ok):
-    """|ω| ≤ max_curvature · v + OMEGA_STANDSTILL at every speed (0.2 / m here): below 1 m/s the limit used not to
-    hold, and edges from standstill turned the ego by up to 8 degrees while it moved 3 mm (intersection-v0 seeds 3,
-    17 and 36)."""
-    from planner._costs import OMEGA_STANDSTILL
-
-    assert OMEGA_STANDSTILL == pytest.approx(0.02)
-    n = 11
-    traj = np.zeros((1, n, 5))
-    traj[..., 0] = np.arange(n) * 0.1
-    traj[..., 4] = v
-    yd = np.zeros((1, n, 2))
-    yd[0, :, 0] = omega
-    feasible, *_ = kinematic_terms(traj, yd, np.ones((1, n), dtype=bool), 0.1, max_lat_acc=5.0, max_curvature=0.2)
-    assert bool(feasible[0]) is ok
-
-
 def test_interaction_terms_leader_ttc_and_collision():
     dt = 0.1
     n = 31

@@ -607,19 +607,18 @@ def test_closed_gate_offers_a_timed_approach_that_lets_the_crossing_car_pass_fir
     env.close()
 
 
-def test_intersection_seed_25_arrives_with_the_timed_approach_of_the_preset():
-    """intersection-v0 seed 25, which the timed approach gained in mplib 0.6.11 (with 12 and 27; none lost) and still
-    gains with 0.6.12's physical plans (12 then no longer arrives either way, 27 arrives both ways): with the gate's
-    go profile alone the ego stops at its line for the crossing traffic and starts again from standstill too late;
-    slowing down to reach the line as the gap opens, it arrives. No collision either way."""
+def test_intersection_seed_12_arrives_with_the_timed_approach_of_the_preset():
+    """intersection-v0 seed 12, one of the three of seeds 0-49 the timed approach gained (12, 25, 27; none lost):
+    with the gate's go profile alone the ego stops at its line for the crossing traffic and starts again from
+    standstill too late; slowing down to reach the line as the gap opens, it arrives. No collision either way."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     preset = PlannerConfig.for_env("intersection-v0")
     assert preset.junction_timed_approach
-    timed = EpisodeRunner("intersection-v0", "primitives", bundled_library(), config=preset).run(25).metrics
+    timed = EpisodeRunner("intersection-v0", "primitives", bundled_library(), config=preset).run(12).metrics
     plain = EpisodeRunner("intersection-v0", "primitives", bundled_library(),
-                          config=dataclasses.replace(preset, junction_timed_approach=False)).run(25).metrics
+                          config=dataclasses.replace(preset, junction_timed_approach=False)).run(12).metrics
     assert not timed["crashed"] and not plain["crashed"]
     assert timed["arrived"] and not plain["arrived"]
 
