@@ -272,3 +272,21 @@ def test_bench_rss_speed_bound_inverts_the_rss_distance() -> None:
     assert bounds[lane_id] == pytest.approx(closed_form(30.0, 20.0), abs=2e-3)
     assert [b for i, b in enumerate(bounds) if i != lane_id] == [lim for i, lim in enumerate(limits) if i != lane_id]
     driver.close()
+
+
+def test_bench_standstill_moves_flags_turns_on_the_spot_and_moves_while_standing():
+    """benchmarks/bench_standstill_moves.py's step rule: a turn is flagged by how much it exceeds max_curvature times
+    the distance travelled (beyond the tolerance), and a standing step (the ego and its plan below 0.05 m/s) by any
+    move over 2 cm or turn over 0.01 rad; a car driving a 5 m radius at speed is neither."""
+    bench_ssm = _load("benchmarks/bench_standstill_moves.py", "_smoke_bench_standstill_moves")
+    flags = bench_ssm.step_flags
+    # 3526 in mplib 0.6.11: standing, planned to stand, and moved 1.16 m and 1.10 rad
+    excess, moved = flags(1.16, 1.10, 0.0, 0.0, 0.2, 0.02)
+    assert moved and excess == pytest.approx(1.10 - 0.2 * 1.16)
+    # seed 3: 0.134 rad over 3 mm, while moving off
+    excess, moved = flags(0.003, -0.134, 0.02, 0.6, 0.2, 0.02)
+    assert not moved and excess == pytest.approx(0.134 - 0.0006)
+    # driving: 4 m along a 20 m radius turns 0.2 rad, within 0.2 /m
+    assert flags(4.0, 0.2, 10.0, 10.0, 0.2, 0.02) == (0.0, False)
+    # a standing step that stays within 2 cm and 0.01 rad
+    assert flags(0.01, 0.005, 0.0, 0.0, 0.2, 0.02) == (0.0, False)
