@@ -219,18 +219,20 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     """
     x, y, _, v = (float(c) for c in state.ego)
     reach = max(v, config.target_speed) * t_max + 30.0
-    path = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], state.route, reach,
-                          target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
-                          comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+
+    def path_from(lane_index: tuple, route: list | None, jumps: bool = False) -> ReferencePath:
+        """Return the reference path from the ego's position on ``lane_index`` along ``route`` (config's speeds)."""
+        return reference_path(state.road.network, lane_index, state.ego[:2], route, reach, jumps=jumps,
+                              target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
+                              comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+
+    path = path_from(state.ego_lane_index, state.route)
     route_path = path
     if state.route:
         chain = route_lane_chain(state.road.network, state.ego_lane_index, state.ego[:2], state.route)
         lanes_needed = route_lanes(state.road.network, chain)
         if lanes_needed is not None:  # e.g. exit-v0: the ramp starts at the end of the rightmost lane
-            route_path = reference_path(state.road.network, lanes_needed[0], state.ego[:2], lanes_needed, reach,
-                                        jumps=True, target_speed=config.target_speed,
-                                        respect_speed_limit=config.respect_speed_limit,
-                                        comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+            route_path = path_from(lanes_needed[0], lanes_needed, jumps=True)
     gate = junction_gate(state, path, gap_s=config.junction_gap_s, accel=config.junction_accel,
                          margin=config.margin_lat, emergency_decel=config.emergency_decel,
                          merge_gap_s=config.junction_merge_gap_s,
@@ -327,11 +329,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # off the route's lane inside the junction (after the off-route fallback): the go plan back onto the
             # route's arc may not be drivable from here, so the way out along the ego's own lane is a candidate too
             # (see PrimitivePlanner._junction_go)
-            own = reference_path(state.road.network, state.ego_lane_index, state.ego[:2], None, reach,
-                                 target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
-                                 comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
-            out = lane_following_plan(state, own, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
-                                      accel=config.junction_accel)
+            out = lane_following_plan(state, path_from(state.ego_lane_index, None), decel=0.0,
+                                      horizon_s=config.horizon_s, dt=config.dt, accel=config.junction_accel)
             if not _plan_collides(_ahead_only(ctx), config, out):
                 ctx.way_out = out
     elif gate is None and _curvy(path, config.curvy_radius):
@@ -881,14 +880,16 @@ class PrimitivePlanner:
         :func:`build_context` with the search's collision test; it replaces the search plan when that
         travels less far within the horizon.
         """
+        def leaves_road(plan: FloatArray) -> bool:
+            return ctx.closest_rule and not self._stays_on_closest(plan[None], None)[0]
+
         go = ctx.go_plan
-        if go is not None and ctx.closest_rule and not self._stays_on_closest(go[None], None)[0]:
+        if go is not None and leaves_road(go):
             # the candidate leaves the road as highway-env judges it: the curve candidate (roundabout seed 44), and
             # at a junction the go plan from off its route's lane (intersection-v0 seed 3526, unseen: standing on
             # the straight lane after the off-route fallback, it steered back towards the turn's arc off the road)
             go = None
-        if go is None and ctx.way_out is not None and not (
-                ctx.closest_rule and not self._stays_on_closest(ctx.way_out[None], None)[0]):
+        if go is None and ctx.way_out is not None and not leaves_road(ctx.way_out):
             # off the route's lane inside the junction: leave it along the ego's own lane rather than stand in it
             # (3526 again, once plans no longer slide a standing ego sideways: it stood there for the last 5 s)
             go = ctx.way_out
