@@ -133,9 +133,14 @@ class PlannerConfig:
         46% on seeds 50-119, with no collision either way. Tried in mplib 0.6.10 and not kept: 6.0 m/s² (also as
         the edges' hard limit), alone (seeds 0-49: 25 -> 29 arrivals) or with the timed approach
         (``junction_timed_approach``: 25 -> 32, and 26 -> 33 on unseen seeds 3000-3049); both collide on unseen
-        seed 499, where 4.0 does not, and the pair also on 479. The timed approach with 4.0 m/s² is the preset
-        since mplib 0.6.11 (``junction_timed_approach=True``: while the gate is closed, slow down to reach the
-        line as the gap opens): arrived 25 -> 28 of seeds 0-49, 103 -> 110 of seeds 0-99 and 400-499, and on
+        seed 499, where 4.0 does not, and the pair also on 479. Tried again in mplib 0.6.13 with the timed approach:
+        with 0.6.12's changes and the gate's late move-off, 479 and 499 no longer collide, and it arrived in 113 of
+        seeds 0-99 and 400-499 against the preset's 108, but collided on unseen seed 6025 (the box check's miss
+        between samples, since fixed) and 6011 (a wreck pushed into the ego at its line, which meets the preset
+        too); five arrivals in 200 do not pay for 6 m/s² of lateral acceleration. The timed approach with 4.0 m/s²
+        is the preset since mplib 0.6.11 (``junction_timed_approach=True``: while the gate is closed, slow down to
+        reach the line as the gap opens): arrived 25 -> 28 of seeds 0-49, 103 -> 110 of seeds 0-99 and 400-499
+        (mplib 0.6.12 and 0.6.13: 108), and on
         unseen seeds 3000-3149 and 5000-5049 78 -> 84, with no collision in any of these 350 episodes nor in 40
         at ``spawn_probability`` 0.9. On three later fresh batches (130 episodes) it arrived 85 against 80 and met
         one collision, seed 5148 at ``spawn_probability`` 0.8, which collides without it too (README, closed loop).

@@ -158,7 +158,9 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
     exempt : ndarray of bool, shape (B, N, n)
         Pairs not checked (followers in the ego's lane that will brake for it), or None-like all-False.
     margin_long, margin_lat : float
-        Inflation of the other boxes [m].
+        Inflation of the other boxes [m]. Where the relative motion over half the time between two checked samples
+        is larger, along or across a road user's heading, that is its inflation instead, so that no contact of the
+        boxes in straight-line motion falls between checked samples (mplib 0.6.13).
     margin_growth : float
         Extra longitudinal inflation per second of prediction time [m/s].
     dt : float
@@ -274,7 +276,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(frame), c(speed_t), c(crashed),
         c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
-        margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s)
+        margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s, 0.5 * stride * dt)
 
 
 @functools.lru_cache(maxsize=64)
@@ -378,14 +380,15 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                         crashed: BoolArray,
                         allow: FloatArray, use_allow: bool, pred_half: FloatArray, ego_half: FloatArray,
                         ego_reach: float, margin_long: float, margin_lat: float, margin_growth: float,
-                        rss: FloatArray, oncoming: bool, dt: float, ttc_margin_s: float, headway_s: float
-                        ) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+                        rss: FloatArray, oncoming: bool, dt: float, ttc_margin_s: float, headway_s: float,
+                        sweep_s: float) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
     """Box overlap, RSS and TTC terms over (edge, road user, checked sample) triples; see :func:`interaction_terms`.
 
     ``sub``: the checked samples ``[t, x, y, θ, v]`` (B, n', 5); ``kk``: their prediction-grid index; ``ex``: exempt
     triples (B, N, n'); ``ex_a``: the ego's acceleration at them; ``rss``: response, ego brake, other brake,
     follower response, follower brake, ego max brake, min gap, follower exit time and the pre-selection reach
-    (empty: no RSS test); ``ego_reach``: the ego's half diagonal.
+    (empty: no RSS test); ``ego_reach``: the ego's half diagonal; ``sweep_s``: half the time between checked samples
+    (the box test's inflation covers the relative motion over it).
     """
     b_n, n_t = sub_valid.shape
     n_o = pred_xy.shape[0]
@@ -412,8 +415,14 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                 dist2 = dx * dx + dy * dy
                 cos2, sin2 = math.cos(oh), math.sin(oh)
                 v_o = speed_t[i, k]
-                l2 = ph_l + margin_long + margin_growth * t_abs
-                w2 = ph_w + margin_lat
+                # the boxes are tested at the checked samples only: inflated along and across the road user's
+                # heading by the relative motion over half the time between two of them, whichever of that and the
+                # margin is larger, an overlap between samples is seen at the nearer one (rotation aside). The
+                # margins alone did not cover a crossing: at 0.2 s the ego's corner clipped a crossing car's rear
+                # for less than 0.2 s, unseen (intersection-v0 seed 6025 with 6.0 m/s² curve speeds)
+                vrx, vry = v_o * cos2 - ev * cos1, v_o * sin2 - ev * sin1
+                l2 = ph_l + max(margin_long + margin_growth * t_abs, sweep_s * abs(vrx * cos2 + vry * sin2))
+                w2 = ph_w + max(margin_lat, sweep_s * abs(-vrx * sin2 + vry * cos2))
                 reach = math.hypot(l2, w2) + ego_reach
                 if not collides[b] and dist2 <= reach * reach:  # separating axes (planner._collision.boxes_overlap)
                     cr = abs(cos1 * cos2 + sin1 * sin2)

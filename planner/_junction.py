@@ -33,7 +33,9 @@ profile must also pass the search's own collision check over the planning horizo
 left to the search, it would creep in and stop where crossing traffic does not yield to it.
 
 Road users standing still (``v < 0.5`` m/s, for instance those yielding at their own stop lines) are
-predicted to stay, so a queue on a side road does not block the gate.
+predicted to stay, so a queue on a side road does not block the gate. One standing inside the junction is
+yielding there and may move off at any moment: it is checked standing and moving off after each of
+:data:`MOVE_OFF_DELAYS`.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ from highway_env.road.road import RoadNetwork
 from numpy.typing import NDArray
 
 from planner._collision import boxes_overlap
-from planner._prediction import predict_vehicle
+from planner._prediction import IDM_DEFAULTS, predict_vehicle
 from planner._road import ReferencePath, inside_junction
 from planner._world import OtherVehicle, WorldState
 
@@ -199,17 +201,19 @@ def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road:
     return any(li is not None and (li[0], li[1]) == exit_road for li in lanes)
 
 
-def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel: float, gap_s: float,
-                merge_gap_s: float, exit_road: tuple[str, str] | None,
-                dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
+def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, gap_s: float, merge_gap_s: float,
+                exit_road: tuple[str, str] | None, dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
     """Return the gate's predictions of one road user, ``(xy (K, 2), heading (K,), stretch [m])`` each; all are checked.
 
     A moving road user follows its route at constant speed, its box stretched by its time gap. One standing
     (``v < 0.5`` m/s) on its approach, a queue at its own stop line, stays. One standing inside the junction is
     yielding there, and drives on as soon as its conflict is gone (highway-env re-decides yielding every frame),
-    so it is checked both standing and moving off at ``accel`` up to its lane's speed limit: the gate took a
-    straight-on car stopped short of the crossing for standing, it moved off into the ego's path, and the ego
-    stopped in the junction (intersection-v0 seed 2356, unseen).
+    so it is checked standing and moving off after each of :data:`MOVE_OFF_DELAYS`, as highway-env's IDM pulls away
+    on a free road (:func:`_moving_off`). The gate took a straight-on car stopped short of the crossing for
+    standing, it moved off into the ego's path, and the ego stopped in the junction (intersection-v0 seed 2356,
+    unseen). Until mplib 0.6.13 it moved off at once and at the ego's ``junction_accel``: a right-turner bound for
+    the ego's exit road, yielding to a car ahead of it, was then predicted clear of the ego in either case, but
+    moved off 1 s later, and the ego stopped in the junction behind it (seed 499 with 6.0 m/s² curve speeds).
     """
     v_o = float(other.state[3])
     standing = other.static or v_o < 0.5
@@ -221,11 +225,39 @@ def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, accel:
     if other.static or not inside_junction(network, other.lane_index):
         return [stay]
     v_max = max(float(network.get_lane(other.lane_index).speed_limit or 10.0), 1.0)
-    v_start = max(v_o, 0.0)
-    ta = np.minimum(t, (v_max - v_start) / accel)
-    dist = v_start * ta + 0.5 * accel * ta**2 + v_max * (t - ta)
-    o_xy, o_h = predict_vehicle(network, other, t, dist=dist, dt_sim=dt_sim)
-    return [stay, (o_xy, o_h, 0.0)]
+    t_fine, d_fine = _moving_off(float(t[-1]) if t.shape[0] else 0.0, max(v_o, 0.0), v_max)
+    out = [stay]
+    for delay in MOVE_OFF_DELAYS:
+        dist = np.interp(t - delay, t_fine, d_fine, left=0.0)
+        o_xy, o_h = predict_vehicle(network, other, t, dist=dist, dt_sim=dt_sim)
+        out.append((o_xy, o_h, 0.0))
+    return out
+
+
+#: [s] delays after which a road user standing inside the junction (yielding) is checked moving off: highway-env
+#: lets it go once its conflict is gone, which the gate does not predict
+MOVE_OFF_DELAYS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+#: [s] integration step of :func:`_moving_off`
+_MOVE_OFF_STEP = 0.05
+
+
+def _moving_off(t_max: float, v_start: float, v_max: float) -> tuple[FloatArray, FloatArray]:
+    """Return times and distances [s], [m] of a highway-env IDM car pulling away on a free road, up to ``t_max``.
+
+    IDM's free-road term, a = ACC_MAX (1 − (v / v_max)^DELTA) from ``v_start`` towards ``v_max``, integrated on a
+    0.05 s grid: from standstill it pulls away at ACC_MAX = 6 m/s², twice the ego's go profile.
+    """
+    acc_max, delta = IDM_DEFAULTS[0], IDM_DEFAULTS[5]
+    n = int(np.ceil(t_max / _MOVE_OFF_STEP)) + 2
+    v = np.empty(n)
+    d = np.empty(n)
+    v[0], d[0] = v_start, 0.0
+    for k in range(1, n):
+        a = acc_max * (1.0 - (max(v[k - 1], 0.0) / v_max) ** delta)
+        v[k] = v[k - 1] + a * _MOVE_OFF_STEP
+        d[k] = d[k - 1] + 0.5 * (v[k] + v[k - 1]) * _MOVE_OFF_STEP
+    t: FloatArray = np.arange(n, dtype=np.float64) * _MOVE_OFF_STEP
+    return t, d
 
 
 def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel: float, margin: float,
@@ -301,10 +333,10 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
         for i, other in users:
             if shared:
                 if i not in on_all:
-                    on_all[i] = _hypotheses(network, other, t_all, accel, gap_s, merge_gap, exit_road, state.dt_sim)
+                    on_all[i] = _hypotheses(network, other, t_all, gap_s, merge_gap, exit_road, state.dt_sim)
                 hypotheses = [(o_xy[:k], o_h[:k], stretch) for o_xy, o_h, stretch in on_all[i]]
             else:
-                hypotheses = _hypotheses(network, other, t, accel, gap_s, merge_gap, exit_road, state.dt_sim)
+                hypotheses = _hypotheses(network, other, t, gap_s, merge_gap, exit_road, state.dt_sim)
             for o_xy, o_h, stretch in hypotheses:
                 o_half = np.array([0.5 * other.length + stretch, 0.5 * other.width])
                 hit = boxes_overlap(xy, head, ego_half, o_xy, o_h, o_half)

@@ -150,8 +150,16 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
     o_xy = pred_xy[:, kk].transpose(1, 0, 2, 3)  # (B, N, n', 2)
     o_h = pred_heading[:, kk].transpose(1, 0, 2)  # (B, N, n')
     t_abs = kk[:, None, :] * dt  # (B, 1, n')
-    half_l = pred_half[None, :, None, 0] + margin_long + margin_growth * t_abs
-    half_w = np.broadcast_to(pred_half[None, :, None, 1] + margin_lat, half_l.shape)
+    # inflated by the relative motion over half the time between checked samples where that exceeds the margin
+    v_o_t = (pred_speed_t if pred_speed_t is not None else np.repeat(pred_speed[:, None], pred_xy.shape[1], axis=1))
+    v_o_t = v_o_t[:, kk].transpose(1, 0, 2)  # (B, N, n')
+    vrx = v_o_t * np.cos(o_h) - ex_v * np.cos(ex_h)
+    vry = v_o_t * np.sin(o_h) - ex_v * np.sin(ex_h)
+    sweep = 0.5 * stride * dt
+    half_l = pred_half[None, :, None, 0] + np.maximum(
+        margin_long + margin_growth * t_abs, sweep * np.abs(vrx * np.cos(o_h) + vry * np.sin(o_h)))
+    half_w = pred_half[None, :, None, 1] + np.maximum(
+        margin_lat, sweep * np.abs(-vrx * np.sin(o_h) + vry * np.cos(o_h)))
     d = o_xy - ex_xy
     dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     reach = np.hypot(half_l, half_w) + float(np.hypot(*ego_half))

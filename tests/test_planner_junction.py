@@ -391,6 +391,39 @@ def test_gate_takes_a_car_standing_in_the_junction_for_one_about_to_move_off():
     env.close()
 
 
+def test_gate_waits_for_a_yielding_car_that_may_move_off_late():
+    """A car standing on its right turn onto the ego's exit road (yielding to a car ahead of it) moves off once its
+    conflict is gone, which the gate cannot time. Checked moving off at once, and at the ego's 3 m/s², it was
+    clear of the ego's left turn either way, and the gate opened; it moved off 1 s later and the ego stopped in the
+    junction behind it (intersection-v0 seed 499 with 6.0 m/s² curve speeds, hit there). The gate now checks it
+    moving off after each of ``MOVE_OFF_DELAYS``, as IDM pulls away, and stays closed; a car standing at its own
+    stop line still does not close it."""
+    from planner._junction import MOVE_OFF_DELAYS, _moving_off
+
+    env, state = _intersection_state()
+    env.close()
+    s_entry, _ = junction_span(state, _path(state))
+    path0 = _path(state)
+    xy = path0.points[np.searchsorted(path0.s, s_entry - 0.5 * state.ego_length - 3.0)]
+    state = dataclasses.replace(state, ego=np.array([xy[0], xy[1], state.ego[2], 0.0]))  # standing 3 m short
+    path = _path(state)
+
+    def gate_open(lane_index, s_other, route):
+        other = _car_on(state, lane_index, s_other, 0.0, route)
+        return junction_gate(dataclasses.replace(state, others=[other]), path, gap_s=0.3, accel=3.0, margin=0.3,
+                             emergency_decel=6.0, merge_gap_s=1.0).is_open
+
+    right_turn = ("ir2", "il1", 0)
+    for s_other in (1.0, 3.0, 5.0):
+        assert not gate_open(right_turn, s_other, [right_turn, ("il1", "o1", 0)])
+    assert gate_open(("o2", "ir2", 0), 95.0, [("o2", "ir2", 0), right_turn, ("il1", "o1", 0)])
+    # the moving-off profile is IDM's free-road term: 6 m/s² from standstill, approaching the lane's limit
+    t, d = _moving_off(4.0, 0.0, 10.0)
+    assert d[np.searchsorted(t, 0.5)] == pytest.approx(0.5 * 6.0 * 0.5**2, rel=0.02)
+    assert np.all(np.diff(d) >= 0.0) and np.diff(d)[-1] / (t[1] - t[0]) <= 10.0
+    assert MOVE_OFF_DELAYS[0] == 0.0 and max(MOVE_OFF_DELAYS) >= 2.0
+
+
 @pytest.mark.parametrize("seed", [2120, 2318, 2356])
 def test_intersection_seeds_that_stopped_in_the_junction_drive_through(seed):
     """intersection-v0 seeds 2119/2120, 2318 and 2356 (unseen) ended with the ego standing in the junction, hit by a
@@ -635,9 +668,9 @@ def test_gate_predictions_on_the_whole_grid_slice_to_those_on_a_prefix(seed):
     t_all = np.arange(61) * 0.2  # the gate's 12 s grid
     checked = 0
     for other in state.others:
-        whole = _hypotheses(state.road.network, other, t_all, 3.0, 0.3, 1.0, None, state.dt_sim)
+        whole = _hypotheses(state.road.network, other, t_all, 0.3, 1.0, None, state.dt_sim)
         for k in (5, 23, 40):
-            prefix = _hypotheses(state.road.network, other, t_all[:k], 3.0, 0.3, 1.0, None, state.dt_sim)
+            prefix = _hypotheses(state.road.network, other, t_all[:k], 0.3, 1.0, None, state.dt_sim)
             assert len(prefix) == len(whole)
             for (xy_w, h_w, s_w), (xy_p, h_p, s_p) in zip(whole, prefix, strict=True):
                 np.testing.assert_allclose(xy_w[:k], xy_p, rtol=0.0, atol=1e-9)

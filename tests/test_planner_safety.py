@@ -9,6 +9,7 @@ random scenes.
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 
 import gymnasium as gym
@@ -388,6 +389,66 @@ def test_compiled_interaction_check_matches_the_array_form(seed):
         assert np.array_equal(g[rows], p)
     if seed == 0:
         assert np.any(want[0]) and not np.all(want[0]), "the scene should have both colliding and free edges"
+
+
+def _crossing(heading, x0, ox0, v_ego=12.0, v_other=12.0, n=21, k=45, dt=0.1):
+    """An edge at constant heading and speed from (x0, -8) and a road user along +x from (ox0, 0)."""
+    t = np.arange(n) * dt
+    traj = np.stack([t, x0 + v_ego * math.cos(heading) * t, -8.0 + v_ego * math.sin(heading) * t,
+                     np.full(n, heading), np.full(n, v_ego)], axis=-1)[None]
+    tk = np.arange(k) * dt
+    pred_xy = np.stack([ox0 + v_other * tk, np.zeros(k)], axis=-1)[None]
+    return traj, pred_xy
+
+
+def _raw_contact(traj, pred_xy, v_ego, v_other, dt=0.1):
+    """Whether the two 5 m x 2 m boxes touch at any time on a 0.005 s grid (both move in straight lines)."""
+    from planner._collision import boxes_overlap
+
+    tf = np.arange(0.0, (traj.shape[1] - 1) * dt + 1e-9, 0.005)
+    h = float(traj[0, 0, 3])
+    ego = traj[0, 0, 1:3] + v_ego * np.outer(tf, [math.cos(h), math.sin(h)])
+    other = pred_xy[0, 0] + v_other * np.outer(tf, [1.0, 0.0])
+    return bool(np.any(boxes_overlap(ego, np.full(tf.size, h), np.array([2.5, 1.0]), other, np.zeros(tf.size),
+                                     np.array([2.5, 1.0]))))
+
+
+def _check(traj, pred_xy, v_other, dt=0.1):
+    from planner._costs import interaction_terms
+
+    n, k = traj.shape[1], pred_xy.shape[1]
+    return bool(interaction_terms(traj, np.ones((1, n), dtype=bool), np.arange(n)[None], pred_xy, np.zeros((1, k)),
+                                  np.array([v_other]), np.array([[2.5, 1.0]]), np.array([2.5, 1.0]),
+                                  np.zeros((1, 1, n), dtype=bool), margin_long=1.0, margin_lat=0.3,
+                                  margin_growth=0.3, dt=dt, ttc_margin_s=2.0, headway_s=0.6)[0][0])
+
+
+def test_box_check_sees_a_crossing_contact_between_its_checked_samples():
+    """The box test looks at every second 0.1 s sample. A car crossing at 12 m/s clips the corner of an edge at
+    12 m/s for 0.03 s between two of them, where the margins (1.0 m along, 0.3 m across) do not reach: the check
+    missed it until mplib 0.6.13. The boxes are now inflated by the relative motion over half the time between
+    checked samples where that is larger than the margin (found at the intersection: seed 6025 with 6.0 m/s² curve
+    speeds, a clip of the inflated boxes between samples)."""
+    from planner._collision import boxes_overlap
+
+    traj, pred_xy = _crossing(1.5, 0.0, -14.0)
+    assert _raw_contact(traj, pred_xy, 12.0, 12.0)
+    even = np.arange(0, traj.shape[1], 2)
+    half_margin = np.stack([2.5 + 1.0 + 0.3 * even * 0.1, np.full(even.size, 1.3)], axis=-1)
+    assert not np.any(boxes_overlap(traj[0, even, 1:3], traj[0, even, 3], np.array([2.5, 1.0]), pred_xy[0, even],
+                                    np.zeros(even.size), half_margin)), "the margins alone miss it"
+    assert _check(traj, pred_xy, 12.0)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(heading=st.floats(0.2, math.pi - 0.2), x0=st.floats(-6.0, 6.0), ox0=st.floats(-30.0, 5.0),
+       v_ego=st.floats(0.0, 20.0), v_other=st.floats(0.0, 20.0))
+def test_box_check_misses_no_contact_of_straight_line_motion(heading, x0, ox0, v_ego, v_other):
+    """Whenever the two boxes touch at some time within the edge (straight lines, constant speeds), the check says
+    the edge collides, whatever falls between its checked samples."""
+    traj, pred_xy = _crossing(heading, x0, ox0, v_ego, v_other)
+    if _raw_contact(traj, pred_xy, v_ego, v_other):
+        assert _check(traj, pred_xy, v_other)
 
 
 def test_rss_bound_covers_an_edge_accelerating_towards_a_standing_leader():
