@@ -415,11 +415,11 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                 dist2 = dx * dx + dy * dy
                 cos2, sin2 = math.cos(oh), math.sin(oh)
                 v_o = speed_t[i, k]
-                # the boxes are tested at the checked samples only: inflated along and across the road user's
-                # heading by the relative motion over half the time between two of them, whichever of that and the
-                # margin is larger, an overlap between samples is seen at the nearer one (rotation aside). The
-                # margins alone did not cover a crossing: at 0.2 s the ego's corner clipped a crossing car's rear
-                # for less than 0.2 s, unseen (intersection-v0 seed 6025 with 6.0 m/s² curve speeds)
+                # the boxes are tested at the checked samples only. Along and across the road user's heading, the
+                # inflation is the larger of the margin and the relative motion over half the time between two
+                # samples, so an overlap between samples is seen at the nearer one (rotation aside). The margins
+                # alone missed a crossing: the ego's corner clipped a crossing car's rear for less than 0.2 s,
+                # between two samples (intersection-v0 seed 6025 with 6.0 m/s² curve speeds, unseen)
                 vrx, vry = v_o * cos2 - ev * cos1, v_o * sin2 - ev * sin1
                 l2 = ph_l + max(margin_long + margin_growth * t_abs, sweep_s * abs(vrx * cos2 + vry * sin2))
                 w2 = ph_w + max(margin_lat, sweep_s * abs(-vrx * sin2 + vry * cos2))

@@ -201,6 +201,13 @@ def _merges_into(route: list[tuple] | None, lane_index: tuple | None, exit_road:
     return any(li is not None and (li[0], li[1]) == exit_road for li in lanes)
 
 
+#: [s] delays after which a road user standing inside the junction (yielding) is checked moving off: highway-env
+#: lets it go once its conflict is gone, which the gate does not predict
+MOVE_OFF_DELAYS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+#: [s] integration step of :func:`_moving_off`
+_MOVE_OFF_STEP = 0.05
+
+
 def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, gap_s: float, merge_gap_s: float,
                 exit_road: tuple[str, str] | None, dt_sim: float) -> list[tuple[FloatArray, FloatArray, float]]:
     """Return the gate's predictions of one road user, ``(xy (K, 2), heading (K,), stretch [m])`` each; all are checked.
@@ -232,13 +239,6 @@ def _hypotheses(network: RoadNetwork, other: OtherVehicle, t: FloatArray, gap_s:
         o_xy, o_h = predict_vehicle(network, other, t, dist=dist, dt_sim=dt_sim)
         out.append((o_xy, o_h, 0.0))
     return out
-
-
-#: [s] delays after which a road user standing inside the junction (yielding) is checked moving off: highway-env
-#: lets it go once its conflict is gone, which the gate does not predict
-MOVE_OFF_DELAYS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
-#: [s] integration step of :func:`_moving_off`
-_MOVE_OFF_STEP = 0.05
 
 
 def _moving_off(t_max: float, v_start: float, v_max: float) -> tuple[FloatArray, FloatArray]:
