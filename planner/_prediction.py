@@ -90,6 +90,8 @@ class Prediction:
         Direction of the lane each road user drives along [rad], without the turn of a lane change, where the lane
         controller model runs (straight lanes); the heading elsewhere. The frame of the RSS check
         (:func:`planner._costs.interaction_terms`); None: ``heading``.
+    route : list of (list of lane index or None), length N, or None
+        Each road user's planned route (``OtherVehicle.route``), as the snapshot gave it; None: not known.
     """
 
     times: FloatArray
@@ -102,6 +104,7 @@ class Prediction:
     speed_t: FloatArray | None = None
     crashed: NDArray[np.bool_] | None = None
     frame: FloatArray | None = None
+    route: list[list[tuple[str, str, int]] | None] | None = None
 
     @property
     def n(self) -> int:
@@ -116,7 +119,8 @@ class Prediction:
                           lane_index=[self.lane_index[i] for i in idx],
                           speed_t=None if self.speed_t is None else self.speed_t[idx],
                           crashed=None if self.crashed is None else self.crashed[idx],
-                          frame=None if self.frame is None else self.frame[idx])
+                          frame=None if self.frame is None else self.frame[idx],
+                          route=None if self.route is None else [self.route[i] for i in idx])
 
 
 def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_heading: float = 0.0,
@@ -630,7 +634,7 @@ def predict_constant_speed(state: WorldState, times: FloatArray, *, max_range: f
         length=np.array([o.length for o in kept], dtype=np.float64),
         width=np.array([o.width for o in kept], dtype=np.float64),
         lane_index=[o.lane_index for o in kept],
-        crashed=np.array([o.crashed for o in kept], dtype=bool), frame=frame,
+        crashed=np.array([o.crashed for o in kept], dtype=bool), frame=frame, route=[o.route for o in kept],
     )
 
 
@@ -1010,4 +1014,5 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         length=np.array([o.length for o in kept], dtype=np.float64),
         width=np.array([o.width for o in kept], dtype=np.float64),
         lane_index=[o.lane_index for o in kept], speed_t=speed, crashed=crashed, frame=frame,
+        route=[o.route for o in kept],
     )

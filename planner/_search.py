@@ -66,7 +66,7 @@ from planner._junction import (
     cap_at_stop_line,
     junction_gate,
 )
-from planner._prediction import Prediction, _in_range, predict_constant_speed, predict_idm, widen_wreck_zone
+from planner._prediction import Prediction, predict_constant_speed, predict_idm, widen_wreck_zone
 from planner._road import (
     ReferencePath,
     _wrap,
@@ -244,7 +244,6 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     prediction = widen_wreck_zone(predict(state, times, max_range=config.perception_range), state.ego[:2],
                                   float(state.ego[2]), np.array([state.ego_length, state.ego_width]) / 2.0)
     exempt = np.zeros(prediction.n, dtype=bool)
-    kept = _in_range(state, config.perception_range)  # the prediction's rows
     branching = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
     s_ego, _ = lane_local(ego_lane, state.ego[:2])
@@ -276,7 +275,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
             # brake for the ego: highway-env's IDM sees a car on its own lane's geometry only (intersection-v0 seed
             # 5148 at spawn_probability 0.8, unseen: a right-turner from the ego's entry lane, exempt as its
             # follower, clipped the rear of the ego standing at the fork behind a slow car on its left turn)
-            branching[i] = _branches_off(network, li, kept[i].route, ego_index)
+            branching[i] = _branches_off(network, li, None if prediction.route is None else prediction.route[i],
+                                         ego_index)
             behind = behind and not branching[i]
         exempt[i] = behind
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
