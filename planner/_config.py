@@ -140,8 +140,9 @@ class PlannerConfig:
         too); five arrivals in 200 do not pay for 6 m/s² of lateral acceleration. The timed approach with 4.0 m/s²
         is the preset since mplib 0.6.11 (``junction_timed_approach=True``: while the gate is closed, slow down to
         reach the line as the gap opens): arrived 25 -> 28 of seeds 0-49, 103 -> 110 of seeds 0-99 and 400-499
-        (mplib 0.6.12 and 0.6.13: 108), and on
-        unseen seeds 3000-3149 and 5000-5049 78 -> 84, with no collision in any of these 350 episodes nor in 40
+        (mplib 0.6.12 and 0.6.13: 108; 0.6.14, whose plans must be able to stop behind a closed gate's line:
+        107), and on unseen seeds 3000-3149 and 5000-5049 78 -> 84, with no collision in any of these 350 episodes
+        nor in 40
         at ``spawn_probability`` 0.9. On three later fresh batches (130 episodes) it arrived 85 against 80 and met
         one collision, seed 5148 at ``spawn_probability`` 0.8, which collides without it too (README, closed loop).
 

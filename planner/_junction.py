@@ -23,9 +23,9 @@ Rule, evaluated at each decision while the ego's front is before the junction en
    (intersection-v0 seeds 2119 and 2120, unseen: hit there by a car from its own entry and by a crossing
    car).
 4. Otherwise the gate is closed: the reference speed is capped so that the ego stops with
-   ``comfort_decel`` at the stop line, and edges whose front passes it are discarded — unless the ego can
-   no longer stop with ``emergency_decel`` before its front reaches the junction entry (then it is committed and
-   drives on).
+   ``comfort_decel`` at the stop line, and edges whose front passes it, or that end too fast to stop behind it
+   with ``emergency_decel``, are discarded — unless the ego can no longer stop with ``emergency_decel`` before
+   its front is :data:`ENTRY_TOLERANCE_M` past the junction entry (then it is committed and drives on).
 
 The planner (:func:`planner._search.build_context`) adds a second condition before the line: the go
 profile must also pass the search's own collision check over the planning horizon. Once the ego is committed
@@ -137,6 +137,10 @@ def _go_profile(path: ReferencePath, s0: float, v0: float, s_end: float, accel: 
 
 #: Decelerations of the timed approaches tried while the gate is closed [m/s²], gentlest first.
 APPROACH_DECELS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+#: How far the ego's front may stand past the junction entry before it counts as inside [m]. An ego braked to
+#: stop its front at the entry stood 0.03 m past it, counted as committed, and crept in on search plans while the
+#: go plan failed the search's check (intersection-v0 seed 41); crossing traffic is 6 m farther in.
+ENTRY_TOLERANCE_M = 0.5
 #: Slowest speed of a timed approach before the entry [m/s].
 APPROACH_FLOOR_MPS = 2.0
 
@@ -304,7 +308,7 @@ def junction_gate(state: WorldState, path: ReferencePath, *, gap_s: float, accel
     half_len = 0.5 * state.ego_length
     s_ego = path.s_ego
     s_stop = s_entry - half_len - 0.5
-    if s_ego + half_len > s_entry or s_exit <= s_entry:  # inside (or past): committed
+    if s_ego + half_len > s_entry + ENTRY_TOLERANCE_M or s_exit <= s_entry:  # inside (or past): committed
         return JunctionGate(s_entry, s_exit, True, s_stop)
     # committed once the ego cannot stop before its front reaches the entry (the stop line s_stop keeps 0.5 m
     # in hand: an ego creeping up to the line is not committed by it)
@@ -372,10 +376,11 @@ def can_stop_before_entry(state: WorldState, s_entry: float, s_ego: float, emerg
     Returns
     -------
     bool
-        False once the ego is committed (its front within its stopping distance of the entry, or past it).
+        False once the ego is committed: it cannot stop with its front at most :data:`ENTRY_TOLERANCE_M` past the
+        entry.
     """
     v = max(float(state.ego[3]), 0.0)
-    return s_entry - 0.5 * state.ego_length - s_ego >= v * v / (2.0 * emergency_decel)
+    return s_entry + ENTRY_TOLERANCE_M - 0.5 * state.ego_length - s_ego >= v * v / (2.0 * emergency_decel)
 
 
 def cap_at_stop_line(path: ReferencePath, s_stop: float, decel: float) -> ReferencePath:

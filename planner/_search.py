@@ -1189,6 +1189,12 @@ class PrimitivePlanner:
         s_t = s_par[:, None] + travelled
         if math.isfinite(ctx.stop_s):  # closed junction gate: stay behind the stop line
             keep &= ~np.any(valid & (s_t > ctx.stop_s), axis=1)
+            # and ends where the ego can still stop behind it: no continuation brakes harder, so only dead ends go.
+            # A one-edge plan, its children having failed, ended 0.5 m short of the line at 9.6 m/s; at the next
+            # decision the ego was committed, stopped inside and was rear-ended (intersection-v0 seed 6228 at
+            # spawn_probability 0.8, unseen)
+            v_last = vel[rows, last]
+            keep &= s_t[rows, last] + v_last**2 / (2.0 * cfg.emergency_decel) <= ctx.stop_s
             if not np.any(keep):
                 return []
         v_ref_t = ctx.path.speed_at(s_t)

@@ -477,20 +477,95 @@ def test_following_go_plan_keeps_its_gap_to_a_slower_leader_on_the_path():
     env.close()
 
 
-def test_a_search_plan_that_ends_slower_does_not_replace_the_go_profile_at_a_junction():
+def test_a_search_plan_that_ends_slower_does_not_replace_the_go_profile_at_a_junction(toy):
     """intersection-v0 seed 2758 at ``spawn_probability`` 0.8 (unseen): the gate's gap holds for the go profile's
     timing, but a short search plan that travelled within 1 m of it and ended 1.1 m/s slower was kept; the ego crept
-    into the crossing at 2 m/s, stopped there and was hit from behind by a car on the same turn. It now drives through
-    on the go profile and arrives."""
+    into the crossing at 2 m/s, stopped there and was hit from behind by a car on the same turn. At a junction the go
+    profile now replaces a search plan that ends more than 1 m/s slower, even one that travels as far; elsewhere
+    (no gate: the curve candidate) only distance decides."""
+    from planner._search import PlanInfo, build_context, lane_following_plan
+
+    env, state = _intersection_state()
+    state = dataclasses.replace(state, others=[])
+    cfg = PlannerConfig.for_env("intersection-v0")
+    planner = PrimitivePlanner(toy, cfg)
+    ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
+    assert ctx.gate is not None and ctx.gate.is_open and ctx.go_plan is not None
+    go = ctx.go_plan
+    same_path = go.copy()  # the go plan's points, so the same distance, ending slower by 1.1 m/s
+    same_path[-5:, 4] = go[-5:, 4] - 1.1
+    assert planner._junction_go(ctx, same_path, PlanInfo()) is go
+    near = go.copy()
+    near[-5:, 4] = go[-5:, 4] - 0.9
+    assert planner._junction_go(ctx, near, PlanInfo()) is near
+    curve = dataclasses.replace(ctx, gate=None)  # the curve candidate: distance alone
+    assert planner._junction_go(curve, same_path, PlanInfo()) is same_path
+    short = lane_following_plan(state, ctx.path, decel=cfg.comfort_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    info = PlanInfo()
+    assert planner._junction_go(curve, short, info) is go and info.junction_go
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [6228, 2758])
+def test_plans_before_a_closed_gate_can_stop_behind_its_line(seed):
+    """intersection-v0 seed 6228 at ``spawn_probability`` 0.8 (unseen): the search returned a one-edge plan ending
+    0.5 m short of a closed gate's stop line at 9.6 m/s; at the next decision the ego could not stop before the
+    entry, was committed, stopped inside behind a merging car and was rear-ended by a car from its own entry. Every
+    search plan before a closed gate now ends where ``emergency_decel`` stops the ego by the line (replayed over the
+    whole episode), and the episode has no collision. 2758 (spawn 0.8, unseen) had run its closed gate the same way
+    and got through; it now waits at its line."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     runner = EpisodeRunner("intersection-v0", "primitives", bundled_library(), env_config={"spawn_probability": 0.8})
-    result = runner.run(2758)
+    drv, planner = runner.driver, runner.planner
+    cfg = planner.config
+    drv.reset(seed=seed)
+    planner.reset()
+    checked = 0
+    crashed = False
+    while drv.time < runner.limit - 1e-9:
+        traj = planner.plan(drv.world_state())
+        ctx, info = planner._ctx, planner.info
+        if ctx.gate is not None and np.isfinite(ctx.stop_s) and not (info.junction_go or info.emergency):
+            s_end = float(ctx.path.project(traj[-1:, 1:3])[0][0])
+            assert s_end + traj[-1, 4] ** 2 / (2.0 * cfg.emergency_decel) <= ctx.stop_s + 0.1, drv.time
+            checked += 1
+        res = drv.follow(traj, runner.period)
+        crashed |= res.crashed
+        if res.crashed or res.terminated or res.truncated:
+            break
     runner.close()
-    assert not result.metrics["crashed"], result.metrics["crash"]
-    assert result.metrics["arrived"] and result.metrics["emergency_plans"] == 0
+    assert checked >= 5 and not crashed
 
+
+def test_an_ego_standing_just_past_the_entry_is_not_committed():
+    """intersection-v0 seed 41: braked to stop its front at the entry, the ego stood 0.03 m past it, counted as
+    committed, and crept in on search plans for 4 s while the go plan failed the search's check. Up to
+    ``ENTRY_TOLERANCE_M`` past the entry an ego that can stop there is still waiting (the gate closes for a crossing
+    car); beyond it, or too fast to stop within it, it is committed."""
+    from planner._junction import ENTRY_TOLERANCE_M, can_stop_before_entry
+
+    env, state = _intersection_state()
+    path = _path(state)
+    s_entry, _ = junction_span(state, path)
+    half = 0.5 * state.ego_length
+    lane_index = ("o1", "ir1", 0)
+    lane = state.road.network.get_lane(lane_index)
+    crossing = _car_on(state, lane_index, lane.length - 12.0, 8.0, CROSSING_ROUTE)
+    cfg = PlannerConfig.for_env("intersection-v0")
+    for past, speed, committed in ((0.05, 0.0, False), (ENTRY_TOLERANCE_M - 0.1, 0.5, False),
+                                   (ENTRY_TOLERANCE_M + 0.1, 0.0, True), (0.05, 3.0, True)):
+        s_ego = s_entry - half + past
+        xy = [float(np.interp(s_ego, path.s, path.points[:, c])) for c in (0, 1)]
+        ego = np.array([*xy, float(path.heading_at(np.array([s_ego]))[0]), speed])
+        scene = dataclasses.replace(state, ego=ego, others=[crossing])
+        scene_path = _path(scene)
+        gate = junction_gate(scene, scene_path, gap_s=cfg.junction_gap_s, accel=cfg.junction_accel,
+                             margin=cfg.margin_lat, emergency_decel=cfg.emergency_decel)
+        assert gate is not None and gate.is_open == committed, (past, speed)
+        assert can_stop_before_entry(scene, gate.s_entry, scene_path.s_ego, cfg.emergency_decel) == (not committed)
+    env.close()
 
 
 @pytest.mark.parametrize("yielder_speed, brakes", [(0.0, True), (6.0, False)])
