@@ -334,7 +334,8 @@ def warm_up_kernels() -> None:
     n = 1
     _integrate_idm(np.zeros(n), 1.0, np.full((n, 3), n, dtype=np.intp), np.zeros((n, 3), dtype=bool),
                    np.ones((n, 3)), np.full((n, 3), -np.inf), np.full((n, 3), np.inf), np.array([IDM_DEFAULTS]),
-                   np.ones(n), np.ones(n), np.ones(n, dtype=bool), np.zeros(n, dtype=bool), 1, IDM_STEP)
+                   np.ones(n), np.ones(n), 0.0, np.ones(n), np.ones(n, dtype=bool), np.zeros(n, dtype=bool), 1,
+                   IDM_STEP)
     _lane_controller(1.0, 0.0, np.zeros(2), 0.0, np.array([0.0, 0.1]), np.ones(2), 2.5, 0.1)
     traj = np.array([[[0.0, 0.0, 0.0, 0.0, 10.0], [0.1, 1.0, 0.0, 0.0, 10.0], [0.2, 2.0, 0.0, 0.0, 10.0]]])
     rss = RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0)

@@ -653,8 +653,9 @@ MIN_SPEED = -40.0
 
 @numba.njit(cache=True)
 def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: NDArray[np.bool_], off: FloatArray,
-                   act: FloatArray, until: FloatArray, params: FloatArray, tgt: FloatArray, sqrt_ab: FloatArray,
-                   is_idm: NDArray[np.bool_], crashed: NDArray[np.bool_], n_q: int, step: float
+                   act: FloatArray, until: FloatArray, params: FloatArray, tgt: FloatArray, tgt_after: FloatArray,
+                   t_switch: float, sqrt_ab: FloatArray, is_idm: NDArray[np.bool_], crashed: NDArray[np.bool_],
+                   n_q: int, step: float
                    ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled (covered through predict_idm)
     """Integrate IDM: travelled distance and speed (N + 1, n_q + 1) on the ``step`` grid; row N is the ego.
 
@@ -681,7 +682,8 @@ def _integrate_idm(v0: FloatArray, v_ego: float, lead: NDArray[np.intp], has: ND
             acc_max, a_c = params[i, 0], params[i, 1]
             d0, t_w, delta = params[i, 3], params[i, 4], params[i, 5]
             v = speed[i, q - 1]
-            free = a_c * (1.0 - (max(v, 0.0) / tgt[i]) ** delta)  # IDMVehicle.acceleration: max(speed, 0)
+            target = tgt[i] if (q - 1) * step < t_switch - 1e-9 else tgt_after[i]  # the target speed from t_switch
+            free = a_c * (1.0 - (max(v, 0.0) / target) ** delta)  # IDMVehicle.acceleration: max(speed, 0)
             inter = np.inf
             for c in range(lead.shape[1]):
                 if has[i, c] and dist[i, q - 1] >= act[i, c] and (q - 1) * step < until[i, c]:
@@ -865,11 +867,27 @@ def _next_leaders(state: WorldState, kept: list[OtherVehicle], times: FloatArray
     return leader, offset, switch, until
 
 
-def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, heading_cs: FloatArray,
-              times: FloatArray) -> NDArray[np.bool_]:
-    """Road users that highway-env's ``RegulatedRoad.enforce_road_rules`` will make yield to each other.
+def next_regulation_s(state: WorldState) -> float:
+    """Time from the snapshot to the next ``RegulatedRoad.enforce_road_rules`` [s] (0 on other roads).
 
-    Two road users conflict when their constant-speed lane-following predictions at 0.25 .. 2.75 s come within
+    ``RegulatedRoad.step`` counts simulation steps and enforces the rules, before anything moves, in every step whose
+    count is a multiple of ``1 / dt_sim / REGULATION_FREQUENCY`` (7 steps, 0.47 s, at intersection-v0's 15 Hz).
+    """
+    steps = getattr(state.road, "steps", None)
+    freq = getattr(state.road, "REGULATION_FREQUENCY", None)
+    if steps is None or not freq or state.dt_sim <= 0.0:
+        return 0.0
+    period = int(1.0 / state.dt_sim / float(freq))
+    if period <= 0:
+        return 0.0
+    return float(period - 1 - int(steps) % period) * float(state.dt_sim)
+
+
+def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, heading_cs: FloatArray,
+              times: FloatArray, t0: float = 0.0) -> NDArray[np.bool_]:
+    """Road users that highway-env's ``RegulatedRoad.enforce_road_rules`` will make yield to each other at ``t0``.
+
+    Two road users conflict when their constant-speed lane-following predictions at t0 + 0.25 .. t0 + 2.75 s come within
     one vehicle length and their boxes, stretched to 1.5 lengths and 0.9 widths, overlap
     (``is_conflict_possible``); the one on the lane of lower ``priority`` yields, or the one behind at equal
     priority (``respect_priorities``). A yielding IDM vehicle gets target speed 0.
@@ -879,7 +897,7 @@ def _yielders(state: WorldState, kept: list[OtherVehicle], xy_cs: FloatArray, he
     if n < 2:
         return out
     network = state.road.network
-    q = np.flatnonzero((times >= 0.25 - 1e-9) & (times <= 2.75 + 1e-9))
+    q = np.flatnonzero((times >= t0 + 0.25 - 1e-9) & (times <= t0 + 2.75 + 1e-9))
     if q.size == 0:
         return out
     moving = np.array([(not o.static) and o.idm is not None and o.lane_index is not None for o in kept])
@@ -924,13 +942,16 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     own prediction (the ego: constant speed). Accelerations are clipped to ``±ACC_MAX``; speeds stop at 0, except
     that an IDM vehicle closer to its leader than IDM's standstill gap backs up, as highway-env's do. A crashed
     vehicle brakes with ``a = −v`` (highway-env's ``clip_actions``). On a ``RegulatedRoad`` the road users that
-    :func:`_yielders` finds in conflict yield (target speed 0), as the road's priority rules make them; those
-    already yielding have target speed 0 in the snapshot. Other road users keep their speed.
+    :func:`_yielders` finds in conflict at the next rule enforcement (:func:`next_regulation_s`, up to 0.4 s ahead)
+    yield from then on (target speed 0), as the road's priority rules make them; those yielding in the snapshot keep
+    target speed 0 until then and are released there (the lane's limit) unless still in conflict. Other road users
+    keep their speed.
 
     What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle entering the
     lane; on the next lane, the leader is the one there at time 0); the ego's own future motion (followers see it at
-    constant speed; others yielding to the ego are not predicted to yield); yield releases (highway-env re-evaluates
-    the rules twice a second); random behaviour parameters of other vehicle classes; in curves (see
+    constant speed; others yielding to the ego are not predicted to yield); the rule enforcements after the next one
+    (highway-env enforces them twice a second: a car released there that comes into conflict again yields again);
+    random behaviour parameters of other vehicle classes; in curves (see
     :func:`predict_vehicle`), the slip angle's build-up where a lane's curvature changes and the arc length a car
     gains riding inside a curve (up to 5 %).
 
@@ -974,12 +995,20 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
             limit = network.get_lane(o.lane_index).speed_limit
             if limit is not None:
                 target[i] = min(max(target[i], 0.0), float(limit))
-    if isinstance(state.road, RegulatedRoad) and n > 1:
+    if isinstance(state.road, RegulatedRoad) and n > 0:
         xy_cs = np.empty((n, k, 2))
         h_cs = np.empty((n, k))
         for i, o in enumerate(kept):
             xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False, dt_sim=state.dt_sim)
-        target = np.where(_yielders(state, kept, xy_cs, h_cs, times) & is_idm, 0.0, target)
+        # the rules are enforced at the next regulation step, not now: those yielding then are released (target
+        # speed back to the lane's limit, YIELD_DURATION being 0) and those in conflict from there yield
+        t_switch = next_regulation_s(state)
+        limit = np.array([float(network.get_lane(o.lane_index).speed_limit or target[i])
+                          if o.lane_index is not None else target[i] for i, o in enumerate(kept)])
+        released = np.where(np.array([o.yielding for o in kept], dtype=bool), limit, target)
+        target_after = np.where(_yielders(state, kept, xy_cs, h_cs, times, t_switch) & is_idm, 0.0, released)
+    else:
+        t_switch, target_after = math.inf, target
     lead_a, off_a = _leaders(state, kept, use_target=False)
     lead_b, off_b = _leaders(state, kept, use_target=True)
     if next_leaders:
@@ -995,11 +1024,12 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     until = np.column_stack([np.full((n, 2), np.inf), until_c])
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     tgt = np.maximum(np.abs(target), 1e-9)
+    tgt_after = np.maximum(np.abs(target_after), 1e-9)
     # integrate on a coarser grid than the prediction's (IDM_STEP), then interpolate: IDM's response to a leader is
     # smooth on that scale
     n_q = max(int(math.ceil(float(times[-1]) / IDM_STEP - 1e-9)), 1)
     dist_g, speed_g = _integrate_idm(v0, max(float(state.ego[3]), 0.0), lead, has, off, act, until, params, tgt,
-                                     sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
+                                     tgt_after, t_switch, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
     j = np.minimum((times / IDM_STEP).astype(np.intp), n_q - 1)
     w = np.clip(times / IDM_STEP - j, 0.0, 1.0)
     dist = dist_g[:n, j] * (1.0 - w) + dist_g[:n, j + 1] * w

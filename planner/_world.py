@@ -62,6 +62,8 @@ class OtherVehicle:
         for other vehicles (predicted at constant speed).
     crashed : bool
         It has crashed (highway-env then brakes it with ``a = −v``).
+    yielding : bool
+        It is yielding at a junction (``RegulatedRoad`` set its target speed to 0 at its last rule enforcement).
     """
 
     state: FloatArray
@@ -74,6 +76,7 @@ class OtherVehicle:
     target_speed: float | None = None
     idm: tuple[float, float, float, float, float, float] | None = None
     crashed: bool = False
+    yielding: bool = False
 
 
 def _destination(env: Any) -> str | None:
@@ -293,4 +296,5 @@ def _other(v: RoadObject, *, static: bool) -> OtherVehicle:
         target_speed=target_speed,
         idm=idm,
         crashed=bool(getattr(v, "crashed", False)),
+        yielding=bool(getattr(v, "is_yielding", False)),
     )

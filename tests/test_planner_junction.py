@@ -568,6 +568,47 @@ def test_an_ego_standing_just_past_the_entry_is_not_committed():
     env.close()
 
 
+def test_yield_decisions_take_effect_at_the_next_regulation_step():
+    """highway-env enforces the junction rules every seventh simulation step (twice a second), before anything moves,
+    and releases every yielding car there (``YIELD_DURATION`` 0) before deciding again. Predicted yielding started at
+    once: a car on the priority road's crossing was predicted braking 0.5 s before highway-env made it yield
+    (intersection-v0 seed 2758, spawn 0.8). Now a car in conflict keeps its speed until the next enforcement and
+    then brakes, and a car yielding with no conflict left stands until then and then drives off."""
+    from planner._prediction import IDM_DEFAULTS, next_regulation_s, predict_idm
+
+    env, state = _intersection_state()
+    road = state.road
+    period = int(1.0 / state.dt_sim / road.REGULATION_FREQUENCY)
+    road.steps = 10 * period  # just enforced: the next enforcement is in the 7th simulation step from now
+    t_tick = next_regulation_s(state)
+    assert t_tick == pytest.approx((period - 1) * state.dt_sim)
+    net = road.network
+
+    def car(lane_index, before_end, speed, route, **kw):
+        lane = net.get_lane(lane_index)
+        xy = lane.position(lane.length - before_end, 0.0)
+        return OtherVehicle(state=np.array([xy[0], xy[1], lane.heading_at(lane.length - before_end), speed]),
+                            length=5.0, width=2.0, lane_index=lane_index, target_lane_index=lane_index, route=route,
+                            idm=IDM_DEFAULTS, **kw)
+
+    priority = car(("o1", "ir1", 0), 10.0, 8.0, CROSSING_ROUTE, target_speed=8.0)  # priority 3, straight on
+    crossing = car(("o2", "ir2", 0), 10.0, 8.0, [("o2", "ir2", 0), ("ir2", "il0", None), ("il0", "o0", None)],
+                   target_speed=8.0)  # priority 1, straight on across it
+    parked = car(("o3", "ir3", 0), 2.0, 0.0, [("o3", "ir3", 0), ("ir3", "il1", None), ("il1", "o1", None)],
+                 target_speed=0.0, yielding=True)  # yielding at its line, nothing left to yield to
+    times = np.arange(0.0, 4.0 + 1e-9, 0.1)
+    pred = predict_idm(dataclasses.replace(state, others=[priority, crossing, parked]), times)
+    before, after = times < t_tick - 1e-9, times > t_tick + 1.0
+    assert np.allclose(pred.speed_t[1, before], 8.0, atol=0.05)  # the crossing car keeps its speed, then brakes
+    assert np.all(pred.speed_t[1, after] < 6.0)
+    assert np.all(pred.speed_t[0] > 7.9)  # the priority car does not yield
+    # released at the step; before it, it dithers about 0 as highway-env's IDM does for target speed 0
+    assert np.all(pred.speed_t[2, before] <= 0.7) and np.all(pred.speed_t[2, after] > 1.5)
+    road.steps = 10 * period - 1  # enforced in the next step: no delay
+    assert next_regulation_s(state) == 0.0
+    env.close()
+
+
 @pytest.mark.parametrize("yielder_speed, brakes", [(0.0, True), (6.0, False)])
 def test_a_car_yielding_beside_the_next_lane_is_a_leader_there(yielder_speed, brakes):
     """intersection-v0 seed 448: an oncoming left-turner stood yielding in the junction 3.2 m off a left-turner's

@@ -103,17 +103,20 @@ def test_idm_prediction_brakes_behind_a_stopped_car(base_state):
     assert pred.speed_t[0, 1] == pytest.approx(20.0 + 0.25 * 3.0 * (1 - (20.0 / 30.0) ** 4))
 
 
-def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, until, params, tgt, sqrt_ab, is_idm, crashed, n_q, step):
-    """The array form of the IDM integration (mplib 0.5's loop body), the reference of the compiled loop."""
+def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, until, params, tgt, tgt_after, t_switch, sqrt_ab, is_idm,
+                          crashed, n_q, step):
+    """The array form of the IDM integration (mplib 0.5's loop body), the reference of the compiled loop; the target
+    speeds switch to ``tgt_after`` from ``t_switch`` (mplib 0.6.14: the junction rules' next enforcement)."""
     n = v0.shape[0]
     acc_max, a_c, _, d0, t_w, delta = (c[:, None] for c in params.T)
-    sqrt_ab, tgt = sqrt_ab[:, None], tgt[:, None]
+    sqrt_ab, tgt_before, tgt_after = sqrt_ab[:, None], tgt[:, None], tgt_after[:, None]
     grid = np.arange(n_q + 1) * step
     dist_g, speed_g = np.zeros((n + 1, n_q + 1)), np.zeros((n + 1, n_q + 1))
     speed_g[n], dist_g[n] = v_ego, v_ego * grid
     speed_g[:n, 0] = v0
     for q in range(1, n_q + 1):
         v = speed_g[:n, q - 1:q]
+        tgt = tgt_before if (q - 1) * step < t_switch - 1e-9 else tgt_after
         free = a_c * (1.0 - (np.maximum(v, 0.0) / tgt) ** delta)
         gap = off + dist_g[lead, q - 1] - dist_g[:n, q - 1:q]
         gap = np.where(np.abs(gap) < 1e-9, 1e-9, gap)
@@ -134,7 +137,8 @@ def _integrate_idm_arrays(v0, v_ego, lead, has, off, act, until, params, tgt, sq
 
 @pytest.mark.parametrize("seed", range(5))
 def test_compiled_idm_integration_matches_the_array_form(seed):
-    """Random road users with leaders (own, target and next lane), crashed, non-IDM and stopping ones.
+    """Random road users with leaders (own, target and next lane), crashed, non-IDM and stopping ones, whose target
+    speeds switch at a random step (seeds 1-4; seed 0 never switches).
 
     Same operations in the same order, so the two agree to rounding. Not bit for bit on every host: on an AVX-512
     CPU NumPy's SIMD ``power`` (the free-road term's ``** delta``) differs from the C library's ``pow``, which the
@@ -154,9 +158,13 @@ def test_compiled_idm_integration_matches_the_array_form(seed):
     until = np.column_stack([np.full((n, 2), np.inf), rng.uniform(0.0, 8.0, n)])  # ... while the leader is on it
     params = np.tile(np.array(IDM_DEFAULTS), (n, 1)) * rng.uniform(0.7, 1.3, (n, 6))
     tgt = np.maximum(rng.uniform(0.0, 35.0, n), 1e-9)
+    # from a random step on, a random fifth of them yield (target 1e-9) and the rest keep or change their target
+    tgt_after = np.where(rng.random(n) < 0.2, 1e-9, np.where(rng.random(n) < 0.5, tgt, rng.uniform(1.0, 35.0, n)))
+    t_switch = float(rng.integers(0, n_q)) * IDM_STEP if seed else np.inf
     sqrt_ab = np.sqrt(np.maximum(-params[:, 1] * params[:, 2], 1e-9))
     is_idm, crashed = rng.random(n) < 0.8, rng.random(n) < 0.1
-    args = (v0, 22.0, lead, has, off, act, until, params, tgt, sqrt_ab, is_idm, crashed, n_q, IDM_STEP)
+    args = (v0, 22.0, lead, has, off, act, until, params, tgt, tgt_after, t_switch, sqrt_ab, is_idm, crashed, n_q,
+            IDM_STEP)
     dist, speed = _integrate_idm(*args)
     ref_dist, ref_speed = _integrate_idm_arrays(*args)
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-12, atol=1e-12)
