@@ -990,23 +990,24 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     crashed = np.array([o.crashed and not o.static for o in kept], dtype=bool)
     target = np.array([o.target_speed if o.target_speed is not None else o.state[3] for o in kept],
                       dtype=np.float64)
-    for i, o in enumerate(kept):  # highway-env caps the IDM target speed at the lane's limit
-        if o.lane_index is not None and is_idm[i]:
-            limit = network.get_lane(o.lane_index).speed_limit
-            if limit is not None:
-                target[i] = min(max(target[i], 0.0), float(limit))
+    limits = [network.get_lane(o.lane_index).speed_limit if o.lane_index is not None else None for o in kept]
+    lane_limit = np.array([np.nan if lim is None else float(lim) for lim in limits], dtype=np.float64)
+    capped = is_idm & ~np.isnan(lane_limit)  # highway-env caps the IDM target speed at the lane's limit
+    target[capped] = np.minimum(np.maximum(target[capped], 0.0), lane_limit[capped])
     if isinstance(state.road, RegulatedRoad) and n > 0:
-        xy_cs = np.empty((n, k, 2))
-        h_cs = np.empty((n, k))
-        for i, o in enumerate(kept):
-            xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False, dt_sim=state.dt_sim)
         # the rules are enforced at the next regulation step, not now: those yielding then are released (target
         # speed back to the lane's limit, YIELD_DURATION being 0) and those in conflict from there yield
         t_switch = next_regulation_s(state)
-        limit = np.array([float(network.get_lane(o.lane_index).speed_limit or target[i])
-                          if o.lane_index is not None else target[i] for i, o in enumerate(kept)])
-        released = np.where(np.array([o.yielding for o in kept], dtype=bool), limit, target)
-        target_after = np.where(_yielders(state, kept, xy_cs, h_cs, times, t_switch) & is_idm, 0.0, released)
+        yields = np.zeros(n, dtype=bool)
+        if n > 1:  # conflicts need two road users
+            xy_cs = np.empty((n, k, 2))
+            h_cs = np.empty((n, k))
+            for i, o in enumerate(kept):
+                xy_cs[i], h_cs[i] = predict_vehicle(network, o, times, tau_lateral, body=False, dt_sim=state.dt_sim)
+            yields = _yielders(state, kept, xy_cs, h_cs, times, t_switch)
+        yielding = np.array([o.yielding for o in kept], dtype=bool) & ~np.isnan(lane_limit)
+        released = np.where(yielding, lane_limit, target)
+        target_after = np.where(yields & is_idm, 0.0, released)
     else:
         t_switch, target_after = math.inf, target
     lead_a, off_a = _leaders(state, kept, use_target=False)
