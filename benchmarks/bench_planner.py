@@ -3,9 +3,9 @@
 Drives a few seeded highway-v0 episodes (library: ``mplib.bundled_library()`` unless ``--library``) in
 closed loop and times every ``plan()`` call (snapshot included), wall clock and CPU (``time.process_time``:
 less sensitive to other processes on a shared machine). The planner uses the scenario's preset with the IDM
-prediction and the RSS check (the defaults); ``--prediction constant_speed`` and ``--no-rss`` time the older
-variants. Prints plan_ms_p50, plan_ms_p99, their CPU counterparts and the number of decisions (one JSON object
-with --json).
+prediction, MOBIL's lane changes and the RSS check (the defaults); ``--prediction constant_speed``,
+``--no-lane-changes`` and ``--no-rss`` time the older variants. Prints plan_ms_p50, plan_ms_p99, their CPU
+counterparts and the number of decisions (one JSON object with --json).
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ def main() -> int:
     parser.add_argument("--library", default=None, help="library JSON (default: mplib.bundled_library())")
     parser.add_argument("--prediction", default="idm", choices=("idm", "constant_speed"))
     parser.add_argument("--no-rss", action="store_true", help="time the planner without the RSS check")
+    parser.add_argument("--no-lane-changes", action="store_true",
+                        help="time the planner without predicting MOBIL's lane changes (mplib <= 0.6.14)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
@@ -37,7 +39,7 @@ def main() -> int:
     from sim import TrajectoryDriver
 
     cfg = PlannerConfig.for_env(args.env).with_overrides(  # what `mplib evaluate` uses on that scenario
-        {"prediction": args.prediction, "rss": not args.no_rss})
+        {"prediction": args.prediction, "rss": not args.no_rss, "predict_lane_changes": not args.no_lane_changes})
     library = bundled_library() if args.library is None else MotionPrimitiveLibrary.load(args.library)
     planner = PrimitivePlanner(library, cfg)
     driver = TrajectoryDriver(args.env)
@@ -67,6 +69,7 @@ def main() -> int:
         "plan_cpu_ms_p99": float(np.percentile(cpu, 99)),
         "prediction": args.prediction,
         "rss": not args.no_rss,
+        "predict_lane_changes": not args.no_lane_changes,
         "decisions": len(times),
         "library": "bundled" if args.library is None else args.library,
         "edges_mean": float(np.mean(edges)),

@@ -103,6 +103,9 @@ class PlannerConfig:
     rss_min_gap: float = 1.0  # [m] gap left when both have stopped
     rss_follower_exit_s: float = 1.5  # [s] a follower too close at the decision must be safe again within this
     prediction: str = "idm"  # "idm" (interaction-aware, planner._prediction) or "constant_speed"
+    # also predict the lane changes highway-env's MOBIL would start now, beside the road user staying in lane
+    # (planner._prediction.mobil_lane_changes)
+    predict_lane_changes: bool = True
     # --- cost weights -------------------------------------------------------------------------
     w_progress: float = 1.0  # per [m] of progress deficit vs. the reference speed
     w_speed: float = 0.3  # per [(m/s)^2 s] squared deviation from the reference speed
@@ -147,11 +150,14 @@ class PlannerConfig:
         one collision, seed 5148 at ``spawn_probability`` 0.8, which collides without it too (README, closed loop).
 
         ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
-        mean and mean ± std) let the ego cross the six lanes to the exit much faster: arrived 12 of seeds 0-49
-        instead of 2, 8 of unseen 3700-3739 instead of 1. But it takes the ego into the crowded right-hand lanes,
-        and on 60 more unseen episodes (``lanes_count`` 4, seeds 3900-3929; ``vehicles_density`` 1.0 with 30
-        vehicles, 3930-3959) it met one collision (seed 3905) even with the wreck zone
-        (:func:`planner._prediction.widen_wreck_zone`), where the defaults met none; so it is not the preset.
+        mean and mean ± std) let the ego cross the lanes to the exit much faster: arrived 11 of seeds 0-49 instead
+        of 2 (mplib 0.6.15), and 62 of 270 unseen episodes instead of 4. But they take the ego into the crowded
+        right-hand lanes, where wrecks happen. Tried in mplib 0.6.9, they met three collisions on unseen traffic
+        (3926, 3933, 3905); 3926 is avoided since the wreck zone (:func:`planner._prediction.widen_wreck_zone`) and
+        3905 since mplib 0.6.15 (the emergency stop mid lane change may brake along the lane the ego comes from,
+        :func:`planner._search.emergency_plan`). Tried again in mplib 0.6.15, they met two more (``lanes_count``
+        3, seeds 8263 and 8267, *other*: emergency stops in a live lane beside wrecks in the next one, rear-ended
+        by a follower), where one goal meets none; so it is not the preset (README, closed loop).
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numba
 import numpy as np
@@ -110,6 +111,26 @@ class Prediction:
     def n(self) -> int:
         """Number of predicted road users N."""
         return int(self.xy.shape[0])
+
+    @staticmethod
+    def concat(parts: list[Prediction]) -> Prediction:
+        """Return the predictions of ``parts`` (same times, made by the same model) one after another."""
+        first = parts[0]
+        if len(parts) == 1:
+            return first
+
+        def cat(name: str) -> Any:
+            values = [getattr(p, name) for p in parts]
+            return None if values[0] is None else np.concatenate(values)
+
+        return Prediction(times=first.times, xy=np.concatenate([p.xy for p in parts]),
+                          heading=np.concatenate([p.heading for p in parts]),
+                          speed=np.concatenate([p.speed for p in parts]),
+                          length=np.concatenate([p.length for p in parts]),
+                          width=np.concatenate([p.width for p in parts]),
+                          lane_index=[li for p in parts for li in p.lane_index], speed_t=cat("speed_t"),
+                          crashed=cat("crashed"), frame=cat("frame"),
+                          route=None if first.route is None else [r for p in parts for r in (p.route or [])])
 
     def select(self, mask: NDArray[np.bool_]) -> Prediction:
         """Return the sub-prediction of the vehicles where ``mask`` (shape (N,)) is true."""
@@ -947,7 +968,9 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
     target speed 0 until then and are released there (the lane's limit) unless still in conflict. Other road users
     keep their speed.
 
-    What it misses: MOBIL lane changes not yet started; leaders changing within the horizon (a vehicle entering the
+    What it misses: MOBIL lane changes not yet started (the planner adds, beside this prediction, those that MOBIL
+    would start now: :func:`with_lane_changes`; later decisions, and the braking of the cars that a lane change
+    puts a car in front of, are not predicted); leaders changing within the horizon (a vehicle entering the
     lane; on the next lane, the leader is the one there at time 0); the ego's own future motion (followers see it at
     constant speed; others yielding to the ego are not predicted to yield); the rule enforcements after the next one
     (highway-env enforces them twice a second: a car released there that comes into conflict again yields again);
@@ -1047,3 +1070,142 @@ def predict_idm(state: WorldState, times: FloatArray, *, max_range: float | None
         lane_index=[o.lane_index for o in kept], speed_t=speed, crashed=crashed, frame=frame,
         route=[o.route for o in kept],
     )
+
+
+#: [m] road users within this distance of the ego are checked for a MOBIL lane change
+MOBIL_RANGE_M = 60.0
+
+
+class _NeighbourView:
+    """A road's ``neighbour_vehicles`` for straight lanes, vectorised over its vehicles (the road read only).
+
+    highway-env's own search is a Python loop over every vehicle and object per query; MOBIL asks two per side
+    lane. This one projects all of them onto the lane at once and keeps highway-env's rules: on the lane within a
+    metre of its edges (``on_lane(margin=1)``), the front one the nearest at or ahead of the vehicle's own
+    coordinate, the rear one the nearest behind it. Other lanes, and roads that search connected lanes too,
+    go to the road's own method. Pass it as a vehicle's ``road`` (on a shallow copy of the vehicle) to run
+    highway-env's ``mobil`` with it.
+    """
+
+    def __init__(self, road: Any) -> None:
+        from highway_env.vehicle.objects import Landmark
+
+        self._road = road
+        self.network = road.network
+        self._users = [u for u in list(road.vehicles) + list(road.objects) if not isinstance(u, Landmark)]
+        self._xy = np.array([u.position for u in self._users], dtype=np.float64).reshape(-1, 2)
+        self._exact = bool(getattr(road, "neighbour_vehicles_connected_lanes", False))
+        self.skip: Any = None  # the vehicle a probe stands for (its copy is not in the road)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._road, name)
+
+    def neighbour_vehicles(self, vehicle: Any, lane_index: Any = None) -> tuple[Any, Any]:
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        if self._exact or type(lane) is not StraightLane:
+            return self._road.neighbour_vehicles(vehicle, lane_index)
+        delta = self._xy - lane.start
+        s_v = delta @ lane.direction
+        lat_v = delta @ lane.direction_lateral
+        s = float((np.asarray(vehicle.position) - lane.start) @ lane.direction)
+        on = ((np.abs(lat_v) <= 0.5 * lane.width + 1.0) & (s_v >= -lane.VEHICLE_LENGTH)
+              & (s_v < lane.length + lane.VEHICLE_LENGTH))
+        for k, u in enumerate(self._users):
+            if u is vehicle or u is self.skip:
+                on[k] = False
+        ahead = np.flatnonzero(on & (s_v >= s))
+        behind = np.flatnonzero(on & (s_v < s))
+        front = self._users[int(ahead[np.argmin(s_v[ahead])])] if ahead.size else None
+        rear = self._users[int(behind[np.argmax(s_v[behind])])] if behind.size else None
+        return front, rear
+
+
+def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M) -> list[tuple[int, OtherVehicle]]:
+    """Road users that highway-env's MOBIL would send into a side lane, as copies with that lane as their target.
+
+    highway-env's IDM vehicles decide a lane change once a second (``change_lane_policy``: a lane beside theirs,
+    reachable, while they move at 1 m/s or more, and ``mobil`` accepts it), and the ego's snapshot holds none that
+    has not started yet. This evaluates their own ``mobil`` on the live road (it reads the road and changes
+    nothing) for the road users within ``max_range`` of the ego that drive in their lane. Each lane it accepts is
+    returned as ``(i, copy)``: ``i`` indexes ``state.others``, and the copy of that :class:`OtherVehicle` has the
+    side lane as its ``target_lane_index`` (:func:`with_lane_changes` predicts it). MOBIL sees the ego where
+    highway-env does: within a metre of a lane's edge it counts as on that lane. ``mobil`` runs on a shallow copy
+    of the vehicle whose road is a :class:`_NeighbourView` (the same neighbours, found at once).
+
+    None where the snapshot's road users are not the road's own vehicles (a scene built by hand).
+    """
+    road, ego = state.road, state.ego_vehicle
+    if road is None or ego is None or not state.others:
+        return []
+    import copy
+
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    vehicles = [v for v in road.vehicles if v is not ego]
+    if len(vehicles) > len(state.others):
+        return []
+    out: list[tuple[int, OtherVehicle]] = []
+    ex, ey = float(state.ego[0]), float(state.ego[1])
+    ego_road, ego_k = state.ego_lane_index[:2], int(state.ego_lane_index[2])
+    view: _NeighbourView | None = None
+    for i, (v, o) in enumerate(zip(vehicles, state.others, strict=False)):
+        if float(o.state[0]) != float(v.position[0]) or float(o.state[1]) != float(v.position[1]):
+            return []
+        if (not isinstance(v, IDMVehicle) or not v.enable_lane_change or v.crashed or v.lane_index is None
+                or v.lane_index != v.target_lane_index or abs(float(v.speed)) < 1.0
+                or math.hypot(float(v.position[0]) - ex, float(v.position[1]) - ey) > max_range):
+            continue
+        for li in road.network.side_lanes(v.lane_index):
+            # on the ego's road, a lane change into a lane two or more from the ego's cannot meet its plans
+            # (one lane change each way within the horizon)
+            if tuple(li[:2]) == ego_road and abs(int(li[2]) - ego_k) > 1:
+                continue
+            if not road.network.get_lane(li).is_reachable_from(v.position):
+                continue
+            if view is None:
+                view = _NeighbourView(road)
+            view.skip = v
+            probe = copy.copy(v)
+            probe.road = view
+            if probe.mobil(li):
+                out.append((i, replace(o, target_lane_index=tuple(li))))
+    return out
+
+
+def with_lane_changes(pred: Prediction, state: WorldState, times: FloatArray, predict: Any,
+                      max_range: float | None = None) -> Prediction:
+    """Add to ``pred`` the lane changes that MOBIL would start now (:func:`mobil_lane_changes`).
+
+    Each road user keeps its own prediction in lane, and its lane change is added as one more road user: the
+    lane change may come at the next decision, a second later or not at all, and the checks must clear both. The
+    lane changes are predicted by ``predict`` itself (:func:`predict_idm` or :func:`predict_constant_speed`),
+    with the road user that changes lanes in place of the one that stays, one side lane at a time: predicted side
+    by side, the two copies of one car would be each other's leader (the one behind braking to a stop at once).
+    """
+    moves = mobil_lane_changes(state)
+    if not moves:
+        return pred
+    rounds: list[list[tuple[int, OtherVehicle]]] = []
+    for i, ghost in moves:  # a car that may go either way: its two lane changes in two rounds
+        for r in rounds:
+            if all(j != i for j, _ in r):
+                r.append((i, ghost))
+                break
+        else:
+            rounds.append([(i, ghost)])
+    parts = [pred]
+    for r in rounds:
+        others = list(state.others)
+        for i, ghost in r:
+            others[i] = ghost
+        alt = predict(replace(state, others=others), times, max_range=max_range)
+        start = alt.xy[:, 0] if alt.n else np.zeros((0, 2))
+        keep = np.zeros(alt.n, dtype=bool)
+        for _, ghost in r:
+            keep |= (start[:, 0] == ghost.state[0]) & (start[:, 1] == ghost.state[1])
+        if np.any(keep):
+            parts.append(alt.select(keep))
+    return Prediction.concat(parts)

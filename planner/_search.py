@@ -24,7 +24,8 @@ Safety. Edges that collide with a predicted road user (inflated boxes), leave th
 curvature or lateral-acceleration limits are discarded. When no first edge survives, the plan is an
 stop in lane (the gentlest braking from ``comfort_decel`` to ``emergency_decel`` that passes the checks, else
 :func:`emergency_plan`: ``emergency_decel``, or ``max_brake``, the vehicle's braking limit, where only that
-avoids a predicted box overlap; lane centre). When no sequence reaches the horizon and the
+avoids a predicted box overlap; lane centre; mid lane change, along the other lane the ego overlaps where only that
+stays clear). When no sequence reaches the horizon and the
 best short one, continued by a hard stop (``emergency_decel``, straight on), fails the collision check,
 the plan is the gentlest in-lane braking (``comfort_decel`` .. ``emergency_decel``) that passes it:
 without this the ego kept executing 1 s plans that did not brake while closing on a slow leader with the
@@ -66,7 +67,13 @@ from planner._junction import (
     cap_at_stop_line,
     junction_gate,
 )
-from planner._prediction import Prediction, predict_constant_speed, predict_idm, widen_wreck_zone
+from planner._prediction import (
+    Prediction,
+    predict_constant_speed,
+    predict_idm,
+    widen_wreck_zone,
+    with_lane_changes,
+)
 from planner._road import (
     ReferencePath,
     _wrap,
@@ -115,6 +122,8 @@ class SearchContext:
         The snapshot.
     path : ReferencePath
         Ego reference path and speed profile.
+    reach : float
+        Length of the reference paths ahead of the ego [m].
     lanes : list
         ``(lane index, lane)`` pairs near the ego (for on-road and lane-centring tests).
     prediction : Prediction
@@ -158,10 +167,14 @@ class SearchContext:
     contraflow : ndarray of bool, shape (L,)
         Which ``lanes`` lie on top of a lane of the opposite direction (:func:`shared_opposite_lanes`): a plan
         that enters one (to overtake) must leave it again within the horizon.
+    lane_changes : int
+        How many of the prediction's road users, the last ones, are lane changes that MOBIL may start
+        (:func:`planner._prediction.with_lane_changes`) rather than road users.
     """
 
     state: WorldState
     path: ReferencePath
+    reach: float
     lanes: list[tuple[tuple[str, str, int], object]]
     prediction: Prediction
     exempt_follower: NDArray[np.bool_]
@@ -179,6 +192,7 @@ class SearchContext:
     closest_rule: bool = False
     lane_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     contraflow: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    lane_changes: int = 0
 
 
 def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_], end_xy: FloatArray
@@ -198,6 +212,34 @@ def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_
         side = r_i - strip_centre(lane_i, lane_j)
         near = (s_i >= -reach) & (s_i <= float(lane_i.length) + reach)
         out |= np.any((side[:, :-1] * side[:, 1:] <= 0.0) & (near[:, :-1] | near[:, 1:]), axis=1)
+    return out
+
+
+def lane_path(state: WorldState, config: PlannerConfig, lane_index: tuple, route: list | None, reach: float, *,
+              jumps: bool = False) -> ReferencePath:
+    """Return the reference path from the ego's position on ``lane_index`` along ``route`` (config's speeds)."""
+    return reference_path(state.road.network, lane_index, state.ego[:2], route, reach, jumps=jumps,
+                          target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
+                          comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+
+
+def straddled_lanes(state: WorldState) -> list[tuple]:
+    """Return the lanes beside the ego's own (same road segment) that its body overlaps.
+
+    Mid lane change that is the lane the ego comes from or goes to; none while it drives within its lane.
+    """
+    network = state.road.network
+    li = state.ego_lane_index
+    if len(li) != 3:
+        return []
+    out = []
+    for k in (li[2] - 1, li[2] + 1):
+        if not 0 <= k < len(network.graph.get(li[0], {}).get(li[1], [])):
+            continue
+        lane = network.get_lane((li[0], li[1], k))
+        s, r = lane_local(lane, state.ego[:2])
+        if abs(float(r)) < 0.5 * (float(lane.width_at(float(s))) + state.ego_width):
+            out.append((li[0], li[1], k))
     return out
 
 
@@ -221,10 +263,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     reach = max(v, config.target_speed) * t_max + 30.0
 
     def path_from(lane_index: tuple, route: list | None, jumps: bool = False) -> ReferencePath:
-        """Return the reference path from the ego's position on ``lane_index`` along ``route`` (config's speeds)."""
-        return reference_path(state.road.network, lane_index, state.ego[:2], route, reach, jumps=jumps,
-                              target_speed=config.target_speed, respect_speed_limit=config.respect_speed_limit,
-                              comfort_lat_acc=config.comfort_lat_acc, comfort_decel=config.comfort_decel)
+        return lane_path(state, config, lane_index, route, reach, jumps=jumps)
 
     path = path_from(state.ego_lane_index, state.route)
     route_path = path
@@ -241,8 +280,12 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     n_k = int(math.ceil(t_max / config.dt)) + 2
     times = np.arange(n_k, dtype=np.float64) * config.dt
     predict = predict_idm if config.prediction == "idm" else predict_constant_speed
-    prediction = widen_wreck_zone(predict(state, times, max_range=config.perception_range), state.ego[:2],
-                                  float(state.ego[2]), np.array([state.ego_length, state.ego_width]) / 2.0)
+    prediction = predict(state, times, max_range=config.perception_range)
+    n_own = prediction.n
+    if config.predict_lane_changes:
+        prediction = with_lane_changes(prediction, state, times, predict, config.perception_range)
+    prediction = widen_wreck_zone(prediction, state.ego[:2], float(state.ego[2]),
+                                  np.array([state.ego_length, state.ego_width]) / 2.0)
     exempt = np.zeros(prediction.n, dtype=bool)
     branching = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
@@ -295,10 +338,11 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
                                   np.column_stack([prediction.length, prediction.width]) / 2.0, exempt,
                                   margin_lat=config.margin_lat, rss=rss,
                                   pred_frame0=None if prediction.frame is None else prediction.frame[:, 0])
-    ctx = SearchContext(state=state, path=path, lanes=lanes, prediction=prediction,
+    ctx = SearchContext(state=state, path=path, reach=reach, lanes=lanes, prediction=prediction,
                         exempt_follower=exempt, branching=branching, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
-                        rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes), contraflow=contraflow)
+                        rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes), contraflow=contraflow,
+                        lane_changes=prediction.n - n_own)
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
                                  accel=config.junction_accel)
@@ -730,14 +774,32 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     followers (highway-env's IDM brakes at most 6 m/s²) would be put at risk by it. Until mplib 0.6.2 the softer
     plan was kept when both collided: highway-fast-v0 @2.5 seed 525 (unseen) spawned 3.3 m behind a car 4 m/s
     slower that then braked at 3.8 m/s²; 6 m/s² hit it after 1.2 s, 9 m/s² does not.
+
+    Mid lane change, "in lane" has two answers: the ego's body overlaps the lane it comes from or goes to
+    (:func:`straddled_lanes`) as well as the nearest one, which ``ctx.path`` follows. Where braking along the
+    nearest lane runs into a predicted box at both decelerations, braking along the other lane, the lane change
+    aborted or completed, is taken if it stays clear of every box (exit-v0 seed 3905 with ``lanes_count`` 4 and
+    three heading goals, unseen: 2.3 m into a lane change towards a pile of wrecks, the ego stopped beside the pile,
+    where a car that ran into it was pushed into the ego; braking back in its own lane stayed 4 m clear).
     """
-    soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-    if cfg.max_brake <= cfg.emergency_decel:
-        return soft
     boxes_only = replace(ctx, rss=None)
+    soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
     if not _plan_collides(boxes_only, cfg, soft):
         return soft
-    return lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    decels = [cfg.emergency_decel]
+    fallback = soft
+    if cfg.max_brake > cfg.emergency_decel:
+        decels.append(cfg.max_brake)
+        fallback = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
+        if not _plan_collides(boxes_only, cfg, fallback):
+            return fallback
+    for lane_index in straddled_lanes(ctx.state):
+        path = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
+        for decel in decels:
+            plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+            if not _plan_collides(boxes_only, cfg, plan):
+                return plan
+    return fallback
 
 
 class PrimitivePlanner:
@@ -850,6 +912,31 @@ class PrimitivePlanner:
         info = PlanInfo()
         traj = self._search(ctx, yd0, info)
         traj = self._junction_go(ctx, traj, info)
+        traj, info = self._fallbacks(ctx, traj, yd0, info)
+        if traj is None and ctx.lane_changes:
+            # neither a plan nor braking in lane clears both the road users and the lane changes MOBIL may start:
+            # plan for the road users as they drive, rather than brake hard for a lane change that may not come
+            # (highway-fast-v0 at vehicles_density 1.5, seed 28: a car beside and just behind the ego at 30 m/s,
+            # whose lane change into the ego's lane did come, behind it; every plan and every braking met its
+            # predicted box, and the emergency stop braked at 9 m/s² for nothing)
+            ctx = build_context(state, replace(cfg, predict_lane_changes=False), t_max)
+            self._rss = ctx.rss
+            info = PlanInfo()
+            traj = self._search(ctx, yd0, info)
+            traj = self._junction_go(ctx, traj, info)
+            traj, info = self._fallbacks(ctx, traj, yd0, info)
+        if traj is None:  # nothing passes the checks: emergency braking in lane
+            info.emergency = True
+            traj = emergency_plan(ctx, cfg)
+        self.info = info
+        self._last_plan = traj
+        self._last_time = state.time
+        return traj
+
+    # -- internals ------------------------------------------------------------------------------
+    def _fallbacks(self, ctx: SearchContext, traj: FloatArray | None, yd0: FloatArray, info: PlanInfo
+                   ) -> tuple[FloatArray | None, PlanInfo]:
+        """Where the search found no plan: braking in lane, then at a junction any edge off the route's lane."""
         if traj is None:  # no edge passes: the gentlest in-lane braking that passes the checks
             traj = self._braking_plan(ctx)
             info.braking = traj is not None
@@ -860,15 +947,8 @@ class PrimitivePlanner:
             info = PlanInfo()
             traj = self._search(replace(ctx, keep_route=False), yd0, info)
             self._ctx = ctx
-        if traj is None:  # nothing passes the checks: emergency braking in lane
-            info.emergency = True
-            traj = emergency_plan(ctx, cfg)
-        self.info = info
-        self._last_plan = traj
-        self._last_time = state.time
-        return traj
+        return traj, info
 
-    # -- internals ------------------------------------------------------------------------------
     def _junction_go(self, ctx: SearchContext, traj: FloatArray | None, info: PlanInfo) -> FloatArray | None:
         """Drive through an open junction gate on the reference path if the search dawdles.
 

@@ -70,7 +70,8 @@ def test_config_for_env_presets():
     assert (junction.comfort_lat_acc, junction.junction_accel, junction.junction_timed_approach) == (4.0, 3.0, True)
     assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0, junction_timed_approach=True)
     assert not PlannerConfig().junction_timed_approach
-    for env_id in ("merge-v0", "roundabout-v0", "exit-v0", "two-way-v0"):
+    for env_id in ("merge-v0", "roundabout-v0", "exit-v0", "two-way-v0", "u-turn-v0", "racetrack-v0",
+                   "lane-keeping-v0"):
         assert PlannerConfig.for_env(env_id) == PlannerConfig()
 
 

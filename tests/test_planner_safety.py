@@ -902,6 +902,154 @@ def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
     assert not metrics["crashed"] and not metrics["offroad"]
 
 
+def test_mobil_lane_changes_are_those_highway_env_would_start():
+    """A car closing on a slow leader, with free lanes on both sides: highway-env's MOBIL accepts both, and the
+    prediction adds one road user per side lane, aimed at it, beside the car's own prediction in lane, which does
+    not change (the two copies of one car must not see each other: the one behind would brake to a stop); the
+    road's own vehicle is not touched. With the ego beside it in one of those lanes MOBIL refuses that lane, and
+    so does the prediction; the other lane, two from the ego's, cannot meet its plans and is not asked. A scene
+    whose road users are not the road's own vehicles gets none."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from planner._prediction import mobil_lane_changes, with_lane_changes
+
+    env = gym.make("highway-fast-v0")
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        road, ego, net = u.road, u.vehicle, u.road.network
+
+        def idm(x: float, lane: int, v: float, target: float) -> IDMVehicle:
+            index = ("0", "1", lane)
+            car = IDMVehicle(road, net.get_lane(index).position(x, 0.0), 0.0, v, target_lane_index=index,
+                             target_speed=target)
+            car.timer = 0.0
+            return car
+
+        stuck, slow = idm(145.0, 1, 20.0, 25.0), idm(160.0, 1, 10.0, 10.0)
+
+        def place(lane: int, x: float) -> WorldState:
+            ego.position, ego.heading, ego.speed = net.get_lane(("0", "1", lane)).position(x, 0.0), 0.0, 20.0
+            ego.on_state_update()
+            road.vehicles = [ego, stuck, slow]
+            return WorldState.from_env(env)
+
+        state = place(1, 100.0)
+        far = mobil_lane_changes(state)
+        assert sorted(g.target_lane_index for _, g in far) == [("0", "1", 0), ("0", "1", 2)]
+        assert all(i == 0 and g.lane_index == ("0", "1", 1) and np.array_equal(g.state, [145.0, 4.0, 0.0, 20.0])
+                   for i, g in far)
+        assert stuck.target_lane_index == ("0", "1", 1)  # highway-env's own decision is left to highway-env
+        times = np.arange(31) * 0.2
+        alone = predict_idm(state, times)
+        both = with_lane_changes(alone, state, times, predict_idm)
+        assert both.n == alone.n + 2
+        np.testing.assert_array_equal(both.xy[:alone.n], alone.xy)  # nobody in lane brakes for a lane change
+        np.testing.assert_array_equal(both.speed_t[:alone.n], alone.speed_t)
+        assert sorted(np.round(both.xy[alone.n:, -1, 1]).tolist()) == [0.0, 8.0]  # settled in lanes 0 and 2
+        assert with_lane_changes(alone, state, times, predict_idm) is not alone
+        assert mobil_lane_changes(place(0, 140.0)) == []
+        assert not stuck.mobil(("0", "1", 0)) and stuck.mobil(("0", "1", 2))  # the ego beside it blocks lane 0
+        assert [g.target_lane_index for _, g in mobil_lane_changes(place(2, 100.0))] == [("0", "1", 2)]
+        state = place(1, 100.0)
+        assert mobil_lane_changes(dataclasses.replace(state, others=state.others[:1])) == []
+        assert mobil_lane_changes(state, max_range=10.0) == []
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0"])
+def test_the_vectorised_neighbour_search_finds_highway_envs_neighbours(env_id):
+    """``_NeighbourView.neighbour_vehicles`` returns the same front and rear vehicle as highway-env's
+    ``Road.neighbour_vehicles``, for every vehicle on its own lane and on each side lane, over 3 s of traffic
+    (merge-v0: its merging lane and the obstacle at its end included)."""
+    from planner._prediction import _NeighbourView
+
+    env = gym.make(env_id, config={"vehicles_density": 2.0} if env_id == "highway-fast-v0" else None)
+    try:
+        env.reset(seed=5)
+        road = env.unwrapped.road
+        asked = 0
+        for _ in range(6):
+            view = _NeighbourView(road)
+            for v in road.vehicles:
+                for lane in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
+                    got, want = view.neighbour_vehicles(v, lane), road.neighbour_vehicles(v, lane)
+                    assert got[0] is want[0] and got[1] is want[1]
+                    asked += 1
+            env.step(1)  # IDLE
+        assert asked >= 50
+    finally:
+        env.close()
+
+
+def test_highway_density_25_seed_9043_sees_the_lane_change_into_its_target_lane():
+    """highway-fast-v0 at ``vehicles_density`` 2.5, seed 9043 (unseen, ego-caused): changing from lane 2 into lane
+    1 at 14 m/s, the ego met a car from lane 0 that MOBIL sent into lane 1 at the same time, braking hard behind a
+    slow leader, while highway-env still had the ego in lane 2; it struck the ego's side at 0.65 rad. The prediction
+    had no lane change that had not started. With MOBIL's lane changes predicted the ego stays in its lane."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(),
+                            env_config={"vehicles_density": 2.5}).run(9043).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
+
+
+def test_a_lane_change_that_no_plan_clears_does_not_force_an_emergency_stop():
+    """highway-fast-v0 at ``vehicles_density`` 1.5, seed 28: at 2.8 s a car beside the ego and just behind it, 18 m/s
+    slower, may change into the ego's lane (it did, behind it). Every plan and every braking in lane met the
+    predicted lane change's box, and the emergency stop braked at 9 m/s² for nothing. Now the planner then plans
+    for the road users as they drive: no emergency plan, no step beyond 6 m/s²."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(),
+                            env_config={"vehicles_density": 1.5}).run(28).metrics
+    assert not metrics["crashed"] and metrics["emergency_plans"] == 0 and metrics["acc_max"] <= 6.0 + 1e-6
+
+
+def test_the_emergency_stop_mid_lane_change_brakes_in_the_lane_that_stays_clear(base_state):
+    """Mid lane change the ego's body overlaps two lanes. Where braking along the nearest lane runs into a predicted
+    box at both decelerations (here a wreck standing in it), the emergency plan brakes along the other lane, the
+    lane change aborted (exit-v0 seed 3905 with ``lanes_count`` 4 and three heading goals). Centred in a lane, or
+    with nothing in the way, it brakes along the nearest lane as before."""
+    from planner._search import emergency_plan, lane_following_plan, straddled_lanes
+
+    cfg = PlannerConfig()
+    wreck = dataclasses.replace(_car(115.0, 2, 0.0), crashed=True, idm=None, target_speed=None)
+    # 2.3 m into a change from lane 1 (y = 4) to lane 2 (y = 8): lane 2 is the nearest, lane 1 is straddled
+    mid = _scene(base_state, (100.0, 6.3, 0.04, 15.0), [wreck])
+    assert mid.ego_lane_index[2] == 2 and straddled_lanes(mid) == [("0", "1", 1)]
+    assert straddled_lanes(_scene(base_state, (100.0, 8.0, 0.0, 15.0), [wreck])) == []
+    t_max = cfg.horizon_s + 3.0 + cfg.dt
+    ctx = build_context(mid, cfg, t_max)
+    boxes = dataclasses.replace(ctx, rss=None)
+    for decel in (cfg.emergency_decel, cfg.max_brake):  # both in-lane stops reach the wreck
+        assert _plan_collides(boxes, cfg, lane_following_plan(mid, ctx.path, decel=decel, horizon_s=cfg.horizon_s,
+                                                              dt=cfg.dt))
+    plan = emergency_plan(ctx, cfg)
+    assert plan[-1, 4] == 0.0 and plan[-1, 2] < 6.0 - 0.5 * mid.ego_width  # stopped, wholly back in lane 1
+    assert not _plan_collides(boxes, cfg, plan)
+    np.testing.assert_allclose(plan[0, 1:5], mid.ego, atol=1e-9)
+    # nothing in the way: the nearest lane, as before
+    free = _scene(base_state, (100.0, 6.3, 0.04, 15.0), [])
+    ctx_free = build_context(free, cfg, t_max)
+    np.testing.assert_array_equal(emergency_plan(ctx_free, cfg), lane_following_plan(
+        free, ctx_free.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt))
+
+
+def test_exit_seed_3905_four_lanes_three_goals_stops_clear_of_the_wreck_pile():
+    """exit-v0 with ``lanes_count`` 4, seed 3905 (unseen), three heading goals per primitive (not the preset): 2.3 m
+    into a lane change towards a pile of wrecks, a car ran into the pile and every plan failed; the emergency stop
+    along the nearest lane left the ego standing beside the pile, and the next car pushed off it hit the ego
+    (*other*). Braking back in the lane it came from, the ego stays clear, and takes the exit."""
+    from sim import EpisodeRunner
+
+    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
+                            env_config={"lanes_count": 4}).run(3905).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
+
+
 @pytest.mark.parametrize("v0", [0.0, 1.5, 4.0, 20.0])
 def test_a_braking_plan_centres_over_distance_not_time(base_state, v0):
     """A lane-following plan moves sideways and turns only as it moves on. Centred over time, a plan from standstill
