@@ -1106,7 +1106,8 @@ class _NeighbourView:
             return None, None
         lane = self.network.get_lane(lane_index)
         if self._exact or type(lane) is not StraightLane:
-            return self._road.neighbour_vehicles(vehicle, lane_index)
+            # the road's own search leaves out the vehicle asked about: the one the probe stands for, not the probe
+            return self._road.neighbour_vehicles(self.skip if self.skip is not None else vehicle, lane_index)
         delta = self._xy - lane.start
         s_v = delta @ lane.direction
         lat_v = delta @ lane.direction_lateral

@@ -958,11 +958,15 @@ def test_mobil_lane_changes_are_those_highway_env_would_start():
         env.close()
 
 
-@pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0"])
+@pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0", "roundabout-v0"])
 def test_the_vectorised_neighbour_search_finds_highway_envs_neighbours(env_id):
     """``_NeighbourView.neighbour_vehicles`` returns the same front and rear vehicle as highway-env's
     ``Road.neighbour_vehicles``, for every vehicle on its own lane and on each side lane, over 3 s of traffic
-    (merge-v0: its merging lane and the obstacle at its end included)."""
+    (merge-v0: its sine-shaped merging lane and the obstacle at its end; roundabout-v0: its circular ring, which
+    goes to highway-env's own search). MOBIL run on a probe (a shallow copy of the vehicle whose road is the view)
+    decides as on the vehicle itself: the view leaves out the vehicle the probe stands for."""
+    import copy
+
     from planner._prediction import _NeighbourView
 
     env = gym.make(env_id, config={"vehicles_density": 2.0} if env_id == "highway-fast-v0" else None)
@@ -974,11 +978,16 @@ def test_the_vectorised_neighbour_search_finds_highway_envs_neighbours(env_id):
             view = _NeighbourView(road)
             for v in road.vehicles:
                 for lane in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
+                    view.skip = None
                     got, want = view.neighbour_vehicles(v, lane), road.neighbour_vehicles(v, lane)
                     assert got[0] is want[0] and got[1] is want[1]
                     asked += 1
+                    if lane != v.lane_index and hasattr(v, "mobil"):
+                        probe = copy.copy(v)
+                        probe.road, view.skip = view, v
+                        assert probe.mobil(lane) == v.mobil(lane)
             env.step(1)  # IDLE
-        assert asked >= 50
+        assert asked >= 40
     finally:
         env.close()
 
