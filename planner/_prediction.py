@@ -1094,6 +1094,7 @@ class _NeighbourView:
         self.network = road.network
         self._users = [u for u in list(road.vehicles) + list(road.objects) if not isinstance(u, Landmark)]
         self._xy = np.array([u.position for u in self._users], dtype=np.float64).reshape(-1, 2)
+        self._row = {id(u): k for k, u in enumerate(self._users)}
         self._exact = bool(getattr(road, "neighbour_vehicles_connected_lanes", False))
         self.skip: Any = None  # the vehicle a probe stands for (its copy is not in the road)
 
@@ -1114,8 +1115,9 @@ class _NeighbourView:
         s = float((np.asarray(vehicle.position) - lane.start) @ lane.direction)
         on = ((np.abs(lat_v) <= 0.5 * lane.width + 1.0) & (s_v >= -lane.VEHICLE_LENGTH)
               & (s_v < lane.length + lane.VEHICLE_LENGTH))
-        for k, u in enumerate(self._users):
-            if u is vehicle or u is self.skip:
+        for u in (vehicle, self.skip):
+            k = self._row.get(id(u))
+            if k is not None:
                 on[k] = False
         ahead = np.flatnonzero(on & (s_v >= s))
         behind = np.flatnonzero(on & (s_v < s))
@@ -1190,13 +1192,12 @@ def with_lane_changes(pred: Prediction, state: WorldState, times: FloatArray, pr
     if not moves:
         return pred
     rounds: list[list[tuple[int, OtherVehicle]]] = []
-    for i, ghost in moves:  # a car that may go either way: its two lane changes in two rounds
-        for r in rounds:
-            if all(j != i for j, _ in r):
-                r.append((i, ghost))
-                break
-        else:
-            rounds.append([(i, ghost)])
+    seen: dict[int, int] = {}
+    for i, ghost in moves:  # a car that may go either way: its second lane change in the second round
+        k = seen[i] = seen.get(i, -1) + 1
+        if k == len(rounds):
+            rounds.append([])
+        rounds[k].append((i, ghost))
     parts = [pred]
     for r in rounds:
         others = list(state.others)

@@ -229,17 +229,12 @@ def straddled_lanes(state: WorldState) -> list[tuple]:
     Mid lane change that is the lane the ego comes from or goes to; none while it drives within its lane.
     """
     network = state.road.network
-    li = state.ego_lane_index
-    if len(li) != 3:
-        return []
     out = []
-    for k in (li[2] - 1, li[2] + 1):
-        if not 0 <= k < len(network.graph.get(li[0], {}).get(li[1], [])):
-            continue
-        lane = network.get_lane((li[0], li[1], k))
+    for side in network.side_lanes(state.ego_lane_index):
+        lane = network.get_lane(side)
         s, r = lane_local(lane, state.ego[:2])
         if abs(float(r)) < 0.5 * (float(lane.width_at(float(s))) + state.ego_width):
-            out.append((li[0], li[1], k))
+            out.append(side)
     return out
 
 
