@@ -157,7 +157,9 @@ class PlannerConfig:
         3905 since mplib 0.6.15 (the emergency stop mid lane change may brake along the lane the ego comes from,
         :func:`planner._search.emergency_plan`). Tried again in mplib 0.6.15, they met two more (``lanes_count``
         3, seeds 8263 and 8267, *other*: emergency stops in a live lane beside wrecks in the next one, rear-ended
-        by a follower), where one goal meets none; so it is not the preset (README, closed loop).
+        by a follower), where one goal meets none; so it is not the preset (README, closed loop). Since mplib
+        0.6.16 8263 passes (two wrecks in line are pushed apart along the lane, not across it:
+        :func:`planner._prediction.widen_wreck_zone`); 8267 still collides.
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).

@@ -61,6 +61,8 @@ FloatArray = NDArray[np.float64]
 #: have. Mixing the two along one path (the controller on its straight parts) left turning road users' heading p95
 #: at the intersection 0.03 rad worse than the decay alone. Not shipped until that is understood.
 CURVE_TAU_LATERAL = 1.0
+#: [m] cushion on one frame's penetration for the error of the predicted closing speed (:func:`widen_wreck_zone`)
+PUSH_SLACK_M = 0.25
 #: [s] highway-env's default simulation frame (``simulation_frequency`` 15 Hz), for callers without a snapshot
 DT_SIM = 1.0 / 15.0
 
@@ -145,7 +147,7 @@ class Prediction:
 
 
 def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_heading: float = 0.0,
-                     ego_half: FloatArray | None = None) -> Prediction:
+                     ego_half: FloatArray | None = None, dt_sim: float = DT_SIM) -> Prediction:
     """Widen the boxes of the road users that a wreck can push sideways into a neighbouring lane.
 
     highway-env separates two overlapping boxes (or boxes that will overlap over the step, at their velocities)
@@ -169,6 +171,26 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     overlap the ego's at the decision (seed 3910 of the batch of seed 3926): every plan, braking in lane included,
     would then fail against it, and the ego would stop dead in a moving lane beside a pile-up.
 
+    highway-env separates along the axis of the smallest overlap, the closing motion over one simulation frame
+    included (``utils.are_polygons_intersecting`` with the displacements ``velocity * dt``). So a push is across
+    the lane only where the overlap across it (the two half-widths less the offset) is no more than the
+    penetration along it, ``v_rel * dt_sim`` at the touch, plus :data:`PUSH_SLACK_M` for the error of the
+    predicted speeds; twice that for a road user that has not crashed yet, which can carry overlap into the next
+    frame. In 3926 that was 2.0 m across against 2.04 m along (8.3 m/s closing over exit-v0's 0.2 s frame, on
+    0.38 m of overlap carried over): across. Two wrecks in line, one still sliding into the other
+    at 5 m/s, separate along the lane, and do not widen.
+
+    Widened across the lane for any touch (mplib 0.6.9 to 0.6.15), two wrecks in line in the next lane, one still
+    sliding into the other, closed part of the ego's lane beside them: every plan failed, the emergency stop left
+    the ego standing in its live lane and a follower ran into it (exit-v0 ``lanes_count`` 3, seed 8263, with three
+    heading goals per primitive, an option). The widening still holds over the whole horizon, from before the
+    touch: seed 8267 of the same batch is a car closing on a wreck in the next lane, predicted to touch it 2.3 s
+    ahead, whose wider box closes part of the ego's lane as the ego passes beside the wreck now. Widening from
+    the touch on (tried: each box wider from the first predicted touch of the pair on) passes 8267, but made the
+    preset collide on unseen exit-v0 ``lanes_count`` 4, seed 9709: with the narrower boxes before the touch the
+    search's beam kept edges that run beside a pile into the push, found no plan to the horizon, braked, and was
+    left standing in its lane when the push came, where a follower ran into it. So 8267 stays open.
+
     Parameters
     ----------
     pred : Prediction
@@ -186,16 +208,28 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     crashed = np.asarray(pred.crashed, dtype=bool)
     j = np.flatnonzero(crashed)
     half = np.column_stack([pred.length, pred.width]) / 2.0
-    touch = np.asarray(boxes_overlap(pred.xy[:, None], pred.heading[:, None], half[:, None, None, :], pred.xy[j][None],
-                                     pred.heading[j][None], half[j][None, :, None, :]).any(axis=2))  # (N, J)
-    touch[j, np.arange(j.size)] = False  # a wreck does not push itself
+    touch_k = np.asarray(boxes_overlap(pred.xy[:, None], pred.heading[:, None], half[:, None, None, :],
+                                       pred.xy[j][None], pred.heading[j][None], half[j][None, :, None, :]))  # N, J, K
+    touch_k[j, np.arange(j.size)] = False  # a wreck does not push itself
+    touch = touch_k.any(axis=2)
     if not touch.any():
         return pred
+    n_k = pred.times.shape[0]
+    first = np.where(touch, np.argmax(touch_k, axis=2), n_k)  # (N, J) first sample of each touch
     # what is left to push across the lane: the two half-widths less the cars' sideways offset now, in the wreck's
     # frame (a car already beside a wreck, as after a push, has nothing left: exit-v0 seed 3950)
     d = pred.xy[:, 0][:, None, :] - pred.xy[j, 0][None, :, :]  # (N, J, 2)
     offset = np.abs(-d[..., 0] * np.sin(pred.heading[j, 0])[None, :] + d[..., 1] * np.cos(pred.heading[j, 0])[None, :])
     pair_push = np.where(touch, np.maximum(half[:, 1:2] + half[j, 1][None, :] - offset, 0.0), 0.0)  # (N, J) [m]
+    # across the lane only where that is the smallest overlap: no more than one frame's closing along it
+    speed_t = np.repeat(pred.speed[:, None], n_k, axis=1) if pred.speed_t is None else pred.speed_t
+    vel = speed_t[..., None] * np.stack([np.cos(pred.heading), np.sin(pred.heading)], axis=-1)  # (N, K, 2)
+    k_t = np.minimum(first, n_k - 1)  # (N, J)
+    v_rel = np.linalg.norm(vel[np.arange(pred.n)[:, None], k_t] - vel[j[None, :], k_t], axis=-1)  # (N, J) [m/s]
+    # a road user that has not crashed yet meets the wreck with up to one more frame of overlap carried over (3926:
+    # 0.38 m); two wrecks already in contact have been separated every frame up to the decision
+    frames = np.where(crashed[:, None], 1.0, 2.0)
+    pair_push = np.where(pair_push <= frames * v_rel * dt_sim + PUSH_SLACK_M, pair_push, 0.0)
     push = pair_push.max(axis=1)
     np.maximum.at(push, j, pair_push.max(axis=0))  # the wreck that is run into moves as well
     if ego_xy is not None and ego_half is not None:

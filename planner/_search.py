@@ -280,7 +280,7 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     if config.predict_lane_changes:
         prediction = with_lane_changes(prediction, state, times, predict, config.perception_range)
     prediction = widen_wreck_zone(prediction, state.ego[:2], float(state.ego[2]),
-                                  np.array([state.ego_length, state.ego_width]) / 2.0)
+                                  np.array([state.ego_length, state.ego_width]) / 2.0, dt_sim=state.dt_sim)
     exempt = np.zeros(prediction.n, dtype=bool)
     branching = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)

@@ -854,10 +854,14 @@ def test_a_car_on_the_next_lane_that_turns_off_it_is_a_leader_only_while_it_is_t
 
 
 def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
-    """Planted prediction: a car closing at 10 m/s on a wreck 10 m ahead in its lane touches it within the horizon,
-    so both get the sum of the half-widths (2 m) on each side; a car in the next lane that never touches it, and a
-    wreck nobody reaches, keep their 2 m. Without a wreck the prediction is returned as it is, and a road user whose
-    wider box would already overlap the ego's keeps its own."""
+    """Planted prediction, exit-v0's 0.2 s frame: a car closing at 10 m/s on a wreck 10 m ahead in its lane touches it
+    within the horizon, where the penetration along the lane (one frame's closing, up to two frames: 4 m) exceeds
+    the 2 m of overlap across it, so highway-env may push them apart sideways: both get the sum of the half-widths
+    (2 m) on each side. A car in the next lane that never touches it, and a wreck nobody reaches, keep their 2 m.
+    Without a wreck the prediction is returned as it is; so it is at highway-env's 15 Hz frame, where 10 m/s
+    closes only 0.67 m per frame and the push is along the lane; and so it is for two wrecks in line, one sliding
+    into the other at 5 m/s (exit-v0 seed 8263). A road user whose wider box would already overlap the ego's
+    keeps its own."""
     from planner._prediction import Prediction, widen_wreck_zone
 
     times = np.arange(0.0, 2.05, 0.1)
@@ -870,22 +874,45 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     pred = Prediction(times=times, xy=xy, heading=np.zeros((4, k)), speed=np.array([10.0, 0.0, 10.0, 0.0]),
                       length=np.full(4, 5.0), width=np.full(4, 2.0), lane_index=[None] * 4,
                       crashed=np.array([False, True, False, True]))
-    wide = widen_wreck_zone(pred)
+    wide = widen_wreck_zone(pred, dt_sim=0.2)
     np.testing.assert_allclose(wide.width, [6.0, 6.0, 2.0, 2.0])
+    assert widen_wreck_zone(pred, dt_sim=1.0 / 15.0) is pred, "10 m/s closes 0.67 m per 15 Hz frame: along the lane"
     calm = dataclasses.replace(pred, crashed=np.zeros(4, dtype=bool))
-    assert widen_wreck_zone(calm) is calm
+    assert widen_wreck_zone(calm, dt_sim=0.2) is calm
     far = dataclasses.replace(pred, xy=np.concatenate([xy[:1] - np.array([100.0, 0.0]), xy[1:]]))
-    assert widen_wreck_zone(far) is far, "a wreck nobody touches keeps its box"
+    assert widen_wreck_zone(far, dt_sim=0.2) is far, "a wreck nobody touches keeps its box"
+    # two wrecks in line and in contact, the one behind sliding at 5 m/s: 1 m per frame along the lane, 2 m across
+    pile_xy = far.xy.copy()
+    pile_xy[0, :, 0] = 15.0 + 5.0 * -np.expm1(-times)
+    pile = dataclasses.replace(far, xy=pile_xy, crashed=np.array([True, True, False, True]),
+                               speed_t=np.vstack([5.0 * np.exp(-times)] + [np.zeros(k)] * 3))
+    assert widen_wreck_zone(pile, dt_sim=0.2) is pile
     # a car already beside the wreck, touching it: nothing is left to push it across (seed 3950)
     beside_xy = far.xy.copy()  # the striker out of the way
     beside_xy[2, :, 0], beside_xy[2, :, 1] = 20.0, 2.0  # standing alongside the wreck, sides touching
     beside = dataclasses.replace(pred, xy=beside_xy)
-    assert widen_wreck_zone(beside) is beside
+    assert widen_wreck_zone(beside, dt_sim=0.2) is beside
     beside_xy[2, :, 1] = 1.5  # 0.5 m of overlap left across the lane: 0.5 m on each side, for both
-    np.testing.assert_allclose(widen_wreck_zone(dataclasses.replace(pred, xy=beside_xy)).width, [2.0, 3.0, 3.0, 2.0])
+    np.testing.assert_allclose(widen_wreck_zone(dataclasses.replace(pred, xy=beside_xy), dt_sim=0.2).width,
+                               [2.0, 3.0, 3.0, 2.0])
     # an ego 3 m beside the striker: its wider box would already overlap the ego's, so it keeps its own (seed 3910)
-    near_ego = widen_wreck_zone(pred, np.array([10.0, 3.0]), 0.0, np.array([2.5, 1.0]))
+    near_ego = widen_wreck_zone(pred, np.array([10.0, 3.0]), 0.0, np.array([2.5, 1.0]), dt_sim=0.2)
     np.testing.assert_allclose(near_ego.width, [2.0, 6.0, 2.0, 2.0])
+
+
+def test_exit_seed_8263_passes_two_wrecks_in_line_in_the_next_lane():
+    """exit-v0 with ``lanes_count`` 3, seed 8263 (unseen), three heading goals per primitive (an option): two wrecks in
+    the right-hand lane, one still sliding into the other, 30 m ahead of the ego in the middle lane. Widened as if
+    either could be pushed across the lane, they closed part of the ego's lane; every plan failed, the emergency
+    stop left the ego standing beside them and a follower in its lane ran into it (*other*). highway-env pushes
+    two wrecks in line apart along the lane: the ego drives past."""
+    from sim import EpisodeRunner
+
+    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
+                            env_config={"lanes_count": 3}).run(8263).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
+    assert metrics["emergency_plans"] <= 1
 
 
 def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
