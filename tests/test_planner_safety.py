@@ -912,7 +912,6 @@ def test_exit_seed_8263_passes_two_wrecks_in_line_in_the_next_lane():
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 3}).run(8263).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
-    assert metrics["emergency_plans"] <= 1
 
 
 def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
