@@ -171,8 +171,8 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     overlap the ego's at the decision (seed 3910 of the batch of seed 3926): every plan, braking in lane included,
     would then fail against it, and the ego would stop dead in a moving lane beside a pile-up.
 
-    highway-env separates along the axis of the smallest overlap, the closing motion over one simulation frame
-    included (``utils.are_polygons_intersecting`` with the displacements ``velocity * dt``). So a push is across
+    The overlap along the direction of travel includes the closing over one simulation frame
+    (``utils.are_polygons_intersecting`` with the displacements ``velocity * dt``). So a push is across
     the lane only where the overlap across it (the two half-widths less the offset) is no more than the
     penetration along it, ``v_rel * dt_sim`` at the touch, plus :data:`PUSH_SLACK_M` for the error of the
     predicted speeds; twice that for a road user that has not crashed yet, which can carry overlap into the next
@@ -214,18 +214,16 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     touch = touch_k.any(axis=2)
     if not touch.any():
         return pred
-    n_k = pred.times.shape[0]
-    first = np.where(touch, np.argmax(touch_k, axis=2), n_k)  # (N, J) first sample of each touch
+    first = np.argmax(touch_k, axis=2)  # (N, J) first sample of each touch (0 where none: no push there anyway)
     # what is left to push across the lane: the two half-widths less the cars' sideways offset now, in the wreck's
     # frame (a car already beside a wreck, as after a push, has nothing left: exit-v0 seed 3950)
     d = pred.xy[:, 0][:, None, :] - pred.xy[j, 0][None, :, :]  # (N, J, 2)
     offset = np.abs(-d[..., 0] * np.sin(pred.heading[j, 0])[None, :] + d[..., 1] * np.cos(pred.heading[j, 0])[None, :])
     pair_push = np.where(touch, np.maximum(half[:, 1:2] + half[j, 1][None, :] - offset, 0.0), 0.0)  # (N, J) [m]
     # across the lane only where that is the smallest overlap: no more than one frame's closing along it
-    speed_t = np.repeat(pred.speed[:, None], n_k, axis=1) if pred.speed_t is None else pred.speed_t
+    speed_t = np.broadcast_to(pred.speed[:, None], pred.heading.shape) if pred.speed_t is None else pred.speed_t
     vel = speed_t[..., None] * np.stack([np.cos(pred.heading), np.sin(pred.heading)], axis=-1)  # (N, K, 2)
-    k_t = np.minimum(first, n_k - 1)  # (N, J)
-    v_rel = np.linalg.norm(vel[np.arange(pred.n)[:, None], k_t] - vel[j[None, :], k_t], axis=-1)  # (N, J) [m/s]
+    v_rel = np.linalg.norm(vel[np.arange(pred.n)[:, None], first] - vel[j[None, :], first], axis=-1)  # (N, J) [m/s]
     # a road user that has not crashed yet meets the wreck with up to one more frame of overlap carried over (3926:
     # 0.38 m); two wrecks already in contact have been separated every frame up to the decision
     frames = np.where(crashed[:, None], 1.0, 2.0)
