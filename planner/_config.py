@@ -159,7 +159,10 @@ class PlannerConfig:
         3, seeds 8263 and 8267, *other*: emergency stops in a live lane beside wrecks in the next one, rear-ended
         by a follower), where one goal meets none; so it is not the preset (README, closed loop). Since mplib
         0.6.16 8263 passes (two wrecks in line are pushed apart along the lane, not across it:
-        :func:`planner._prediction.widen_wreck_zone`); 8267 still collides.
+        :func:`planner._prediction.widen_wreck_zone`); 8267 still collides. mplib 0.6.17 tried a second search with
+        the wreck zone from each predicted touch on, where the zone over the whole horizon leaves no plan: 8267
+        passes, but one goal then collides on unseen 12053, and with the retry's plan taken only where braking
+        after one replanning period still passes, three goals collide on unseen 9652; not kept.
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).

@@ -114,6 +114,12 @@ class Prediction:
         """Number of predicted road users N."""
         return int(self.xy.shape[0])
 
+    def speeds(self) -> FloatArray:
+        """Predicted speeds at every time [m/s], shape (N, K): ``speed_t``, or ``speed`` broadcast (read-only)."""
+        if self.speed_t is not None:
+            return self.speed_t
+        return np.broadcast_to(self.speed[:, None], self.heading.shape)
+
     @staticmethod
     def concat(parts: list[Prediction]) -> Prediction:
         """Return the predictions of ``parts`` (same times, made by the same model) one after another."""
@@ -176,7 +182,9 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     the lane only where the overlap across it (the two half-widths less the offset) is no more than the
     penetration along it, ``v_rel * dt_sim`` at the touch, plus :data:`PUSH_SLACK_M` for the error of the
     predicted speeds; twice that for a road user that has not crashed yet, which can carry overlap into the next
-    frame. In 3926 that was 2.0 m across against 2.04 m along (8.3 m/s closing over exit-v0's 0.2 s frame, on
+    frame, and for a pair of which either touches a third road user: highway-env keeps one impact per vehicle and
+    frame, so such a pair is separated by half its overlap only, and the overlap left over grows (seed 12053, since
+    mplib 0.6.17). In 3926 that was 2.0 m across against 2.04 m along (8.3 m/s closing over exit-v0's 0.2 s frame, on
     0.38 m of overlap carried over): across. Two wrecks in line, one still sliding into the other
     at 5 m/s, separate along the lane, and do not widen.
 
@@ -221,12 +229,19 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     offset = np.abs(-d[..., 0] * np.sin(pred.heading[j, 0])[None, :] + d[..., 1] * np.cos(pred.heading[j, 0])[None, :])
     pair_push = np.where(touch, np.maximum(half[:, 1:2] + half[j, 1][None, :] - offset, 0.0), 0.0)  # (N, J) [m]
     # across the lane only where that is the smallest overlap: no more than one frame's closing along it
-    speed_t = np.broadcast_to(pred.speed[:, None], pred.heading.shape) if pred.speed_t is None else pred.speed_t
-    vel = speed_t[..., None] * np.stack([np.cos(pred.heading), np.sin(pred.heading)], axis=-1)  # (N, K, 2)
+    vel = pred.speeds()[..., None] * np.stack([np.cos(pred.heading), np.sin(pred.heading)], axis=-1)  # (N, K, 2)
     v_rel = np.linalg.norm(vel[np.arange(pred.n)[:, None], first] - vel[j[None, :], first], axis=-1)  # (N, J) [m/s]
     # a road user that has not crashed yet meets the wreck with up to one more frame of overlap carried over (3926:
-    # 0.38 m); two wrecks already in contact have been separated every frame up to the decision
-    frames = np.where(crashed[:, None], 1.0, 2.0)
+    # 0.38 m); two wrecks already in contact have been separated every frame up to the decision. Unless one of them
+    # touches a third road user as well: highway-env keeps one impact per vehicle and frame, the last one handled,
+    # so the pair is separated by half its overlap only, and the overlap left over grows towards two frames'
+    # closing (exit-v0 lanes_count 3, seed 12053, unseen: a car that had just run into the back of a pile of two,
+    # at 8.4 m/s, overlapped 1.71 m along it, then 2.09 m, and was pushed across into the next lane)
+    rows = np.arange(pred.n)[:, None]
+    others_on_wreck = touch_k.sum(axis=0)[np.arange(j.size)[None, :], first] - 1  # (N, J): besides this road user
+    others_on_user = touch_k.sum(axis=1)[rows, first] - 1  # (N, J): wrecks it touches besides this one
+    pile = (others_on_wreck > 0) | (others_on_user > 0)
+    frames = np.where(crashed[:, None] & ~pile, 1.0, 2.0)
     pair_push = np.where(pair_push <= frames * v_rel * dt_sim + PUSH_SLACK_M, pair_push, 0.0)
     push = pair_push.max(axis=1)
     np.maximum.at(push, j, pair_push.max(axis=0))  # the wreck that is run into moves as well

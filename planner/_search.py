@@ -489,8 +489,7 @@ def _following_go_plan(state: WorldState, path: ReferencePath, prediction: Predi
     s0 = path.s_ego
     if not np.any(on_path[:, 0] & (rear[:, 0] > s0)):
         return None
-    speed = prediction.speed_t[:, kk] if prediction.speed_t is not None else np.broadcast_to(
-        prediction.speed[:, None], (prediction.n, n))
+    speed = prediction.speeds()[:, kk]
     dt = cfg.dt
     v = np.empty(n)
     dist = np.empty(n)

@@ -860,8 +860,9 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     (2 m) on each side. A car in the next lane that never touches it, and a wreck nobody reaches, keep their 2 m.
     Without a wreck the prediction is returned as it is; so it is at highway-env's 15 Hz frame, where 10 m/s
     closes only 0.67 m per frame and the push is along the lane; and so it is for two wrecks in line, one sliding
-    into the other at 5 m/s (exit-v0 seed 8263). A road user whose wider box would already overlap the ego's
-    keeps its own."""
+    into the other at 5 m/s (exit-v0 seed 8263), unless the wreck in front touches a third: then the overlap grows
+    towards two frames' closing, and the pair is widened (seed 12053). A road user whose wider box would already
+    overlap the ego's keeps its own."""
     from planner._prediction import Prediction, widen_wreck_zone
 
     times = np.arange(0.0, 2.05, 0.1)
@@ -887,6 +888,18 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     pile = dataclasses.replace(far, xy=pile_xy, crashed=np.array([True, True, False, True]),
                                speed_t=np.vstack([5.0 * np.exp(-times)] + [np.zeros(k)] * 3))
     assert widen_wreck_zone(pile, dt_sim=0.2) is pile
+    # the same slide at 8 m/s: one frame's closing (1.6 m) is still short of the 2 m across, so the pair is pushed
+    # apart along the lane; but if the wreck it slides into touches a third (row 3 moved up against it), highway-env
+    # keeps only one impact per car and frame, the overlap left over grows towards two frames' closing, and the pair
+    # goes across: both are widened; the third, standing against a standing wreck, is not (seed 12053)
+    slide_xy = pile_xy.copy()
+    slide_xy[0, :, 0] = 15.0 + 8.0 * -np.expm1(-times)
+    slide = dataclasses.replace(pile, xy=slide_xy, speed_t=np.vstack([8.0 * np.exp(-times)] + [np.zeros(k)] * 3))
+    assert widen_wreck_zone(slide, dt_sim=0.2) is slide
+    in_pile_xy = slide_xy.copy()
+    in_pile_xy[3, :, 0] = 24.9  # touching the wreck at 20 m from ahead
+    in_pile = dataclasses.replace(slide, xy=in_pile_xy)
+    np.testing.assert_allclose(widen_wreck_zone(in_pile, dt_sim=0.2).width, [6.0, 6.0, 2.0, 2.0])
     # a car already beside the wreck, touching it: nothing is left to push it across (seed 3950)
     beside_xy = far.xy.copy()  # the striker out of the way
     beside_xy[2, :, 0], beside_xy[2, :, 1] = 20.0, 2.0  # standing alongside the wreck, sides touching
@@ -911,6 +924,33 @@ def test_exit_seed_8263_passes_two_wrecks_in_line_in_the_next_lane():
     wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 3}).run(8263).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
+
+
+def test_exit_seed_9709_four_lanes_drives_past_a_pile_that_a_push_will_reach():
+    """exit-v0 with ``lanes_count`` 4, seed 9709 (unseen), the preset: a car slides into a pile of wrecks in the next
+    lane ahead and is pushed half into the ego's lane. Widened from each predicted touch on only (tried in mplib
+    0.6.16 and 0.6.17, not kept), the zone let the cheapest plan slow behind the pile, clear of the push as
+    predicted; the wreck slid further, no plan passed, and the ego, standing in its lane, was run into by a follower
+    that highway-env's IDM had not seen across the road segment's end. Widened over the whole horizon, the zone
+    keeps the ego driving past."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 4}).run(9709).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]
+
+
+def test_exit_seed_12053_brakes_behind_a_pile_that_pushes_a_car_across():
+    """exit-v0 with ``lanes_count`` 3, seed 12053 (unseen), the preset: a car runs into the back of a pile of two
+    wrecks in the next lane, 15-30 m ahead of the ego, and highway-env pushes it across into the ego's lane (the
+    wreck it hit also touches the one in front, so it is separated by half its overlap per frame only). A plan that
+    drove on towards the pile on the predicted touch time (a second search with the zone from the touch on, tried
+    in mplib 0.6.17 and not kept) was hit; the ego brakes behind the pile."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 3}).run(12053).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
 
 
