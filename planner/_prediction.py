@@ -218,7 +218,8 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     half = np.column_stack([pred.length, pred.width]) / 2.0
     touch_k = np.asarray(boxes_overlap(pred.xy[:, None], pred.heading[:, None], half[:, None, None, :],
                                        pred.xy[j][None], pred.heading[j][None], half[j][None, :, None, :]))  # N, J, K
-    touch_k[j, np.arange(j.size)] = False  # a wreck does not push itself
+    rows, cols = np.arange(pred.n)[:, None], np.arange(j.size)
+    touch_k[j, cols] = False  # a wreck does not push itself
     touch = touch_k.any(axis=2)
     if not touch.any():
         return pred
@@ -230,15 +231,14 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     pair_push = np.where(touch, np.maximum(half[:, 1:2] + half[j, 1][None, :] - offset, 0.0), 0.0)  # (N, J) [m]
     # across the lane only where that is the smallest overlap: no more than one frame's closing along it
     vel = pred.speeds()[..., None] * np.stack([np.cos(pred.heading), np.sin(pred.heading)], axis=-1)  # (N, K, 2)
-    v_rel = np.linalg.norm(vel[np.arange(pred.n)[:, None], first] - vel[j[None, :], first], axis=-1)  # (N, J) [m/s]
+    v_rel = np.linalg.norm(vel[rows, first] - vel[j[None, :], first], axis=-1)  # (N, J) [m/s]
     # a road user that has not crashed yet meets the wreck with up to one more frame of overlap carried over (3926:
     # 0.38 m); two wrecks already in contact have been separated every frame up to the decision. Unless one of them
     # touches a third road user as well: highway-env keeps one impact per vehicle and frame, the last one handled,
     # so the pair is separated by half its overlap only, and the overlap left over grows towards two frames'
     # closing (exit-v0 lanes_count 3, seed 12053, unseen: a car that had just run into the back of a pile of two,
     # at 8.4 m/s, overlapped 1.71 m along it, then 2.09 m, and was pushed across into the next lane)
-    rows = np.arange(pred.n)[:, None]
-    others_on_wreck = touch_k.sum(axis=0)[np.arange(j.size)[None, :], first] - 1  # (N, J): besides this road user
+    others_on_wreck = touch_k.sum(axis=0)[cols[None, :], first] - 1  # (N, J): besides this road user
     others_on_user = touch_k.sum(axis=1)[rows, first] - 1  # (N, J): wrecks it touches besides this one
     pile = (others_on_wreck > 0) | (others_on_user > 0)
     frames = np.where(crashed[:, None] & ~pile, 1.0, 2.0)
