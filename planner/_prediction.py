@@ -240,6 +240,8 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     # at 8.4 m/s, overlapped 1.71 m along it, then 2.09 m, and was pushed across into the next lane)
     others_on_wreck = touch_k.sum(axis=0)[cols[None, :], first] - 1  # (N, J): besides this road user
     others_on_user = touch_k.sum(axis=1)[rows, first] - 1  # (N, J): wrecks it touches besides this one
+    # (a car not yet crashed touching this road user is not counted here; where this road user has crashed, the
+    # pair is also there the other way round, with the car counted on it as the wreck run into)
     pile = (others_on_wreck > 0) | (others_on_user > 0)
     frames = np.where(crashed[:, None] & ~pile, 1.0, 2.0)
     pair_push = np.where(pair_push <= frames * v_rel * dt_sim + PUSH_SLACK_M, pair_push, 0.0)

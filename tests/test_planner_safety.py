@@ -861,7 +861,8 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     Without a wreck the prediction is returned as it is; so it is at highway-env's 15 Hz frame, where 10 m/s
     closes only 0.67 m per frame and the push is along the lane; and so it is for two wrecks in line, one sliding
     into the other at 5 m/s (exit-v0 seed 8263), unless the wreck in front touches a third: then the overlap grows
-    towards two frames' closing, and the pair is widened (seed 12053). A road user whose wider box would already
+    towards two frames' closing, and the pair is widened (seed 12053); so it is if a car not yet crashed runs into the
+    back of the sliding one. A road user whose wider box would already
     overlap the ego's keeps its own."""
     from planner._prediction import Prediction, widen_wreck_zone
 
@@ -900,6 +901,15 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     in_pile_xy[3, :, 0] = 24.9  # touching the wreck at 20 m from ahead
     in_pile = dataclasses.replace(slide, xy=in_pile_xy)
     np.testing.assert_allclose(widen_wreck_zone(in_pile, dt_sim=0.2).width, [6.0, 6.0, 2.0, 2.0])
+    # so it is when the third is a car not yet crashed, running into the back of the sliding wreck at its speed (row
+    # 2 moved into the lane behind it, overlapping it by 0.1 m; its own push is along the lane, so it keeps its box).
+    # The code counts only the wrecks that the road user running in touches, but two wrecks make a pair both ways
+    # round, and the car behind is counted on the sliding wreck as the wreck run into
+    hit_xy = slide_xy.copy()
+    hit_xy[2, :, 0], hit_xy[2, :, 1] = slide_xy[0, :, 0] - 4.9, 0.0
+    hit = dataclasses.replace(slide, xy=hit_xy, speed_t=np.vstack([8.0 * np.exp(-times), np.zeros(k),
+                                                                   8.0 * np.exp(-times), np.zeros(k)]))
+    np.testing.assert_allclose(widen_wreck_zone(hit, dt_sim=0.2).width, [6.0, 6.0, 2.0, 2.0])
     # a car already beside the wreck, touching it: nothing is left to push it across (seed 3950)
     beside_xy = far.xy.copy()  # the striker out of the way
     beside_xy[2, :, 0], beside_xy[2, :, 1] = 20.0, 2.0  # standing alongside the wreck, sides touching
