@@ -459,8 +459,8 @@ LATERAL_RATE = math.sin(math.pi / 4.0)
 
 
 def _speeds(dist: FloatArray, times: FloatArray, v: float) -> FloatArray:
-    """Speed (K,) at each sample of a predicted distance profile, floored at 0 (the current speed for K = 1)."""
-    return np.maximum(np.gradient(dist, times), 0.0) if times.shape[0] > 1 else np.full(times.shape[0], v)
+    """Speed (K,) at each sample of a predicted distance profile, negative backing up (the current speed for K = 1)."""
+    return np.gradient(dist, times) if times.shape[0] > 1 else np.full(times.shape[0], v)
 
 
 def _lateral(r_amp: float, psi_amp: float, r_ss: FloatArray, t_start: float, times: FloatArray, speeds: FloatArray,
@@ -493,10 +493,13 @@ def lane_controller(r0: float, psi0: float, r_ss: FloatArray, t0: float, times: 
     ``heading + β`` (β within :data:`MAX_SLIP`). On a straight lane the state is (r, ψ) alone, so this integrates
     it exactly as highway-env does, with Euler steps of ``dt_sim`` from ``t0`` (within 1e-9 m of highway-env's own
     simulation at its 15 and 5 Hz). A lane change at 25 m/s is 90% done in 1 s; the exponential decay of mplib 0.6.4
-    (1 s time constant) lagged it by up to 0.9 m. A car at a crawl turns its wheels fully but hardly moves; one that
-    backs up (``speeds`` < 0) is held sideways. Given a settled offset ``r_ss`` (:func:`steady_offset`), the same
-    dynamics act on the offset to it, and ψ is the heading against the settled one (:func:`predict_vehicle` uses
-    the decay in curves instead, see ``CURVE_TAU_LATERAL``).
+    (1 s time constant) lagged it by up to 0.9 m. A car at a crawl turns its wheels fully but hardly moves. One that
+    backs up (``speeds`` < 0) runs the same controller and bicycle in reverse, where the slip angle that turns its
+    heading towards the lane moves it the other way: highway-env's IDM cars back up in a jam, and one backing out of
+    a lane change veered across the lane into the ego standing beside it while the prediction held it sideways
+    (until mplib 0.6.18; highway-fast-v0 ``vehicles_density`` 3.0, seed 13232, unseen). Given a settled offset
+    ``r_ss`` (:func:`steady_offset`), the same dynamics act on the offset to it, and ψ is the heading against the
+    settled one (:func:`predict_vehicle` uses the decay in curves instead, see ``CURVE_TAU_LATERAL``).
 
     Parameters
     ----------
@@ -518,7 +521,7 @@ def lane_controller(r0: float, psi0: float, r_ss: FloatArray, t0: float, times: 
     r, slope, psi, lag : ndarray of shape (K,)
         Offsets [m], tangent of the course against the lane, heading against the settled one [rad], and the arc
         length along the lane that the car has not covered because it drove at an angle to it, ∫ v (1 − cos) dt
-        [m] (0.4 m in a lane change at 25 m/s; most of the distance in one at a crawl).
+        [m] (0.4 m in a lane change at 25 m/s; most of the distance in one at a crawl; negative backing up).
     """
     return _lane_controller(float(r0), float(psi0), np.ascontiguousarray(r_ss, dtype=np.float64), float(t0),
                             np.ascontiguousarray(times, dtype=np.float64),
@@ -528,7 +531,9 @@ def lane_controller(r0: float, psi0: float, r_ss: FloatArray, t0: float, times: 
 @numba.njit(cache=True)
 def _controller_rates(e: float, psi: float, v: float, half: float) -> tuple[float, float, float]:
     """dr/dt, dψ/dt and the course against the lane of highway-env's controller at offset error ``e``."""
-    ve = max(v, 1e-3)
+    # highway-env divides by utils.not_zero(speed) (|v| >= 0.01, sign kept); backing up, the same controller and
+    # bicycle move the car away from the side it steers for (forward, 1e-3 as before: a crawl steers fully either way)
+    ve = max(v, 1e-3) if v >= 0.0 else min(v, -1e-2)
     aim = math.asin(max(min(-e / (_TAU_LATERAL * ve), 1.0), -1.0))
     aim = max(min(aim, 0.25 * math.pi), -0.25 * math.pi)
     err = aim - psi
@@ -551,13 +556,13 @@ def _lane_controller(r0: float, psi0: float, target: FloatArray, t0: float, time
     rr, psi, tf, lag = r0, psi0, t0, 0.0
     for i in range(k):
         while tf + frame <= times[i] + 1e-9:
-            v = max(np.interp(tf, times, speeds), 0.0)
+            v = np.interp(tf, times, speeds)
             dr, dpsi, course = _controller_rates(rr - target[i], psi, v, half)
             rr += dr * frame
             psi += dpsi * frame
             lag += v * (1.0 - math.cos(course)) * frame
             tf += frame
-        v = max(np.interp(tf, times, speeds), 0.0)
+        v = np.interp(tf, times, speeds)
         dr, dpsi, course = _controller_rates(rr - target[i], psi, v, half)
         part = max(times[i] - tf, 0.0)
         r[i] = rr + dr * part
@@ -575,7 +580,8 @@ def saturated_offset(r_amp: float, r_ss: FloatArray | float, t_start: float, tim
     :func:`lane_controller`) lets the offset decay from ``r_amp`` at ``t_start`` towards ``r_ss`` with time
     constant ``tau_lateral``. highway-env's lane controller aims the heading at most π/4 off the lane's, so the cap
     is :data:`LATERAL_RATE` times the speed (the bicycle's slip angle can add to that at a crawl): a car that
-    crawls, stands or backs up (highway-env's IDM cars do, down to ``MIN_SPEED``) hardly leaves its lane. Where
+    crawls or stands hardly leaves its lane, and this model holds one that backs up (highway-env's IDM cars do, down
+    to ``MIN_SPEED``) there too, where :func:`lane_controller` moves it as highway-env does in reverse. Where
     the exponential would be faster than that at some sample, this integrates the decay step by step within the
     cap; elsewhere (any car at speed) it returns
     None and the exponential stands, bit for bit. Predicting the lane change of a car backing up in a jam at the

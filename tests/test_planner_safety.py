@@ -275,12 +275,14 @@ def test_a_crashed_car_is_predicted_to_slide_straight_on_as_highway_env_moves_it
     env.close()
 
 
-@pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317), (3.0, 1128)])
+@pytest.mark.parametrize(("density", "seed"), [(2.5, 141), (3.0, 317), (3.0, 1128), (3.0, 13232)])
 def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
     """The closed-loop collisions of dense traffic on unseen seeds (see the tests above): the ego stopped in the
     queue and a car ahead of it, squeezed in, backed into it (141, 317). With the reversal predicted the ego stops
     farther back. In 1128 the car backed up while changing lanes, and the prediction moved it out of the ego's lane
-    at the usual rate, so the ego crept on into it."""
+    at the usual rate, so the ego crept on into it. In 13232 (mplib 0.6.18) a car in the next lane backed out of a
+    lane change at up to 4.3 m/s and, as highway-env's bicycle does in reverse, veered across into the ego's lane,
+    45° to it; held sideways in the prediction, it hit the ego braking to a stop beside it (ego-caused by the rule)."""
     from sim import EpisodeRunner
 
     runner = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), max_episode_s=14.0,
@@ -290,12 +292,15 @@ def test_a_car_backing_up_in_a_jam_does_not_hit_the_stopped_ego(density, seed):
     assert not result.metrics["crashed"], result.metrics["crash"]
 
 
-@pytest.mark.parametrize("v0", [-1.2, 0.0, 0.5])
+@pytest.mark.parametrize("v0", [-4.0, -1.2, 0.0, 0.5])
 def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_lets_it(monkeypatch, v0):
     """A car that crawls, stands or backs up in a jam hardly leaves its lane: its sideways motion is bounded by its
-    speed. The prediction decayed the offset to the target lane with a 1 s time constant whatever the speed, and
+    travel. The prediction decayed the offset to the target lane with a 1 s time constant whatever the speed, and
     cleared the ego's lane 1 s early (highway-fast-v0, vehicles_density 3.0, seed 1128, unseen: a car backing up
-    while changing lanes). Reference: highway-env's own simulation of the car (the env's 5 Hz)."""
+    while changing lanes). Backing up, highway-env's controller and bicycle move the car away from the lane it steers
+    for (here 1.1 m the other way at -4 m/s), which the prediction held sideways until mplib 0.6.18 (seed 13232 at
+    3.0, unseen: such a car veered into the ego standing in the next lane). Reference: highway-env's own simulation
+    of the car (the env's 5 Hz)."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     env, road, ego, lane = _highway_with_idm_defaults(monkeypatch)
@@ -311,8 +316,12 @@ def test_a_slow_car_changing_lanes_moves_sideways_no_faster_than_highway_env_let
     sim_y = np.interp(at, t_sim, ys)
     pred_y = np.interp(at, times, pred.xy[0, :, 1])
     np.testing.assert_allclose(pred_y, sim_y, atol=0.6)
-    v = np.maximum(pred.speed_t[0], 0.0)
-    reach = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(times))])  # forward travel [m]
+    if v0 < 0.0:  # backing up: frame by frame, including the move away from the target lane
+        err = np.abs(np.interp(t_sim, times, pred.xy[0, :, 1]) - ys)
+        assert np.max(err) < 0.1, np.max(err)
+        assert np.min(ys) < 3.9 and np.min(pred.xy[0, :, 1]) < 3.9  # it does move away first, and is predicted to
+    v = np.abs(pred.speed_t[0])
+    reach = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(times))])  # travel, either way [m]
     assert np.all(np.abs(pred.xy[0, :, 1] - 4.0) <= reach + 0.1)
     env.close()
 
