@@ -869,3 +869,22 @@ def test_intersection_seed_5148_at_spawn_08_has_no_collision_at_the_fork():
                             env_config={"spawn_probability": 0.8}).run(5148).metrics
     assert not metrics["crashed"], metrics["crash"]
     assert not metrics["offroad"]
+
+
+@pytest.mark.parametrize("seed", [192, 13026])
+def test_intersection_wreck_sliding_into_the_waiting_ego_stays_the_open_kind(seed):
+    """The open kind of collision (README, Open kinds of collision): a right-turner from the west and a straight-on
+    car from the north collide on the road out beside the ego's entry lane, and the turner's wreck slides on into
+    the ego standing at its line (seed 192, found in mplib 0.6.1; 13026, unseen, found in mplib 0.6.18). Until it is
+    fixed the episode may end so, and is marked as the known failure; it fails if the ego collides any other way:
+    moving, or with a road user that had not crashed before."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("intersection-v0", "primitives", bundled_library()).run(seed).metrics
+    assert not metrics["offroad"]
+    if metrics["crashed"]:
+        crash = metrics["crash"]
+        assert metrics["collision_other"] and crash["partner_crashed_before"], crash
+        assert crash["ego_speed_mps"] < 0.5, crash
+        pytest.xfail(f"open: a wreck slid into the ego waiting at its line ({crash['partner_speed_mps']:.1f} m/s)")
