@@ -1181,7 +1181,8 @@ class _NeighbourView:
         return front, rear
 
 
-def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M) -> list[tuple[int, OtherVehicle]]:
+def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M, due_s: float | None = None,
+                       ahead: bool = False) -> list[tuple[int, OtherVehicle]]:
     """Road users that highway-env's MOBIL would send into a side lane, as copies with that lane as their target.
 
     highway-env's IDM vehicles decide a lane change once a second (``change_lane_policy``: a lane beside theirs,
@@ -1192,6 +1193,10 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M) -> l
     side lane as its ``target_lane_index`` (:func:`with_lane_changes` predicts it). MOBIL sees the ego where
     highway-env does: within a metre of a lane's edge it counts as on that lane. ``mobil`` runs on a shallow copy
     of the vehicle whose road is a :class:`_NeighbourView` (the same neighbours, found at once).
+
+    ``due_s``: only the road users whose next decision comes within this many seconds (``LANE_CHANGE_DELAY`` less
+    their ``timer``); all of them by default. ``ahead``: only those whose centre is ahead of the ego's, along its
+    heading.
 
     None where the snapshot's road users are not the road's own vehicles (a scene built by hand).
     """
@@ -1216,6 +1221,11 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M) -> l
                 or v.lane_index != v.target_lane_index or abs(float(v.speed)) < 1.0
                 or math.hypot(float(v.position[0]) - ex, float(v.position[1]) - ey) > max_range):
             continue
+        if due_s is not None and float(v.LANE_CHANGE_DELAY) - float(v.timer) > due_s:
+            continue
+        if ahead and ((float(v.position[0]) - ex) * math.cos(float(state.ego[2]))
+                      + (float(v.position[1]) - ey) * math.sin(float(state.ego[2]))) <= 0.0:
+            continue
         for li in road.network.side_lanes(v.lane_index):
             # on the ego's road, a lane change into a lane two or more from the ego's cannot meet its plans
             # (one lane change each way within the horizon)
@@ -1234,7 +1244,8 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M) -> l
 
 
 def with_lane_changes(pred: Prediction, state: WorldState, times: FloatArray, predict: Any,
-                      max_range: float | None = None) -> Prediction:
+                      max_range: float | None = None, due_s: float | None = None, ahead: bool = False
+                      ) -> Prediction:
     """Add to ``pred`` the lane changes that MOBIL would start now (:func:`mobil_lane_changes`).
 
     Each road user keeps its own prediction in lane, and its lane change is added as one more road user: the
@@ -1242,8 +1253,10 @@ def with_lane_changes(pred: Prediction, state: WorldState, times: FloatArray, pr
     lane changes are predicted by ``predict`` itself (:func:`predict_idm` or :func:`predict_constant_speed`),
     with the road user that changes lanes in place of the one that stays, one side lane at a time: predicted side
     by side, the two copies of one car would be each other's leader (the one behind braking to a stop at once).
+    ``due_s`` and ``ahead`` keep only the lane changes decided within that many seconds, and only those of road
+    users ahead of the ego (:func:`mobil_lane_changes`).
     """
-    moves = mobil_lane_changes(state)
+    moves = mobil_lane_changes(state, due_s=due_s, ahead=ahead)
     if not moves:
         return pred
     rounds: list[list[tuple[int, OtherVehicle]]] = []

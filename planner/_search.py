@@ -238,7 +238,8 @@ def straddled_lanes(state: WorldState) -> list[tuple]:
     return out
 
 
-def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> SearchContext:
+def build_context(state: WorldState, config: PlannerConfig, t_max: float, lane_changes_due_s: float | None = None
+                  ) -> SearchContext:
     """Precompute the reference path, nearby lanes and the prediction for one decision.
 
     Parameters
@@ -249,6 +250,9 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
         Planner configuration.
     t_max : float
         Longest time any edge may reach [s].
+    lane_changes_due_s : float, optional
+        With ``config.predict_lane_changes``: only the lane changes that MOBIL decides within this many seconds,
+        of road users ahead of the ego (:func:`planner._prediction.mobil_lane_changes`); all of them by default.
 
     Returns
     -------
@@ -278,7 +282,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float) -> Sea
     prediction = predict(state, times, max_range=config.perception_range)
     n_own = prediction.n
     if config.predict_lane_changes:
-        prediction = with_lane_changes(prediction, state, times, predict, config.perception_range)
+        prediction = with_lane_changes(prediction, state, times, predict, config.perception_range,
+                                       due_s=lane_changes_due_s, ahead=lane_changes_due_s is not None)
     prediction = widen_wreck_zone(prediction, state.ego[:2], float(state.ego[2]),
                                   np.array([state.ego_length, state.ego_width]) / 2.0, dt_sim=state.dt_sim)
     exempt = np.zeros(prediction.n, dtype=bool)
@@ -912,8 +917,12 @@ class PrimitivePlanner:
             # plan for the road users as they drive, rather than brake hard for a lane change that may not come
             # (highway-fast-v0 at vehicles_density 1.5, seed 28: a car beside and just behind the ego at 30 m/s,
             # whose lane change into the ego's lane did come, behind it; every plan and every braking met its
-            # predicted box, and the emergency stop braked at 9 m/s² for nothing)
-            ctx = build_context(state, replace(cfg, predict_lane_changes=False), t_max)
+            # predicted box, and the emergency stop braked at 9 m/s² for nothing). Except the lane changes ahead of
+            # the ego that MOBIL decides before the ego plans again (its timer says when): those are as certain as
+            # the rest, and braking is the ego's answer to them (merge-v0 with AggressiveVehicle traffic, seed 13704,
+            # unseen: a car 4.8 m ahead in the next lane and 4.8 m/s slower, its decision due, cut in; the ego,
+            # planning as if it stayed, drove on into it). A car behind that cuts in is its follower's to answer
+            ctx = build_context(state, cfg, t_max, lane_changes_due_s=cfg.replan_period_s)
             self._rss = ctx.rss
             info = PlanInfo()
             traj = self._search(ctx, yd0, info)

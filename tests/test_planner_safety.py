@@ -1039,8 +1039,30 @@ def test_mobil_lane_changes_are_those_highway_env_would_start():
         state = place(1, 100.0)
         assert mobil_lane_changes(dataclasses.replace(state, others=state.others[:1])) == []
         assert mobil_lane_changes(state, max_range=10.0) == []
+        # the decision due before the ego plans again (its timer: LANE_CHANGE_DELAY = 1 s between decisions), and a
+        # car ahead of the ego: the lane changes that the fallback without lane changes keeps (seed 13704)
+        assert mobil_lane_changes(state, due_s=0.4) == []  # the timer at 0: due in 1 s
+        stuck.timer = 0.7
+        assert len(mobil_lane_changes(place(1, 100.0), due_s=0.4, ahead=True)) == 2
+        assert mobil_lane_changes(place(1, 170.0), due_s=0.4, ahead=True) == []  # the ego ahead of it
+        assert len(mobil_lane_changes(place(1, 170.0), due_s=0.4)) == 2
     finally:
         env.close()
+
+
+def test_merge_seed_13704_aggressive_brakes_for_a_cut_in_that_mobil_decides_now():
+    """merge-v0 with ``AggressiveVehicle`` traffic, seed 13704 (unseen, mplib 0.6.18): a car 4.8 m ahead in the next
+    lane and 4.8 m/s slower, whose MOBIL decision was due (its timer), cut into the ego's lane. MOBIL had it, but no
+    plan and no braking cleared it with RSS, and the planner's fallback, which plans as if no lane change comes,
+    drove on into it at 18 m/s (ego-caused). The fallback now keeps the lane changes ahead of the ego that MOBIL
+    decides before the next plan, and the ego brakes."""
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("merge-v0", "primitives", bundled_library(), max_episode_s=16.0,
+                           env_config={"other_vehicles_type": "highway_env.vehicle.behavior.AggressiveVehicle"})
+    result = runner.run(13704)
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]
 
 
 @pytest.mark.parametrize("env_id", ["highway-fast-v0", "merge-v0", "roundabout-v0"])
