@@ -1212,6 +1212,7 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M, due_
         return []
     out: list[tuple[int, OtherVehicle]] = []
     ex, ey = float(state.ego[0]), float(state.ego[1])
+    ux, uy = math.cos(float(state.ego[2])), math.sin(float(state.ego[2]))  # the ego's heading, for ``ahead``
     ego_road, ego_k = state.ego_lane_index[:2], int(state.ego_lane_index[2])
     view: _NeighbourView | None = None
     for i, (v, o) in enumerate(zip(vehicles, state.others, strict=False)):
@@ -1223,8 +1224,7 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M, due_
             continue
         if due_s is not None and float(v.LANE_CHANGE_DELAY) - float(v.timer) > due_s:
             continue
-        if ahead and ((float(v.position[0]) - ex) * math.cos(float(state.ego[2]))
-                      + (float(v.position[1]) - ey) * math.sin(float(state.ego[2]))) <= 0.0:
+        if ahead and (float(v.position[0]) - ex) * ux + (float(v.position[1]) - ey) * uy <= 0.0:
             continue
         for li in road.network.side_lanes(v.lane_index):
             # on the ego's road, a lane change into a lane two or more from the ego's cannot meet its plans

@@ -238,7 +238,7 @@ def straddled_lanes(state: WorldState) -> list[tuple]:
     return out
 
 
-def build_context(state: WorldState, config: PlannerConfig, t_max: float, lane_changes_due_s: float | None = None
+def build_context(state: WorldState, config: PlannerConfig, t_max: float, imminent_lane_changes: bool = False
                   ) -> SearchContext:
     """Precompute the reference path, nearby lanes and the prediction for one decision.
 
@@ -250,9 +250,10 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float, lane_c
         Planner configuration.
     t_max : float
         Longest time any edge may reach [s].
-    lane_changes_due_s : float, optional
-        With ``config.predict_lane_changes``: only the lane changes that MOBIL decides within this many seconds,
-        of road users ahead of the ego (:func:`planner._prediction.mobil_lane_changes`); all of them by default.
+    imminent_lane_changes : bool
+        With ``config.predict_lane_changes``: only the lane changes of road users ahead of the ego that MOBIL
+        decides before the next plan, within ``config.replan_period_s``
+        (:func:`planner._prediction.mobil_lane_changes`); all of them by default.
 
     Returns
     -------
@@ -283,7 +284,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float, lane_c
     n_own = prediction.n
     if config.predict_lane_changes:
         prediction = with_lane_changes(prediction, state, times, predict, config.perception_range,
-                                       due_s=lane_changes_due_s, ahead=lane_changes_due_s is not None)
+                                       due_s=config.replan_period_s if imminent_lane_changes else None,
+                                       ahead=imminent_lane_changes)
     prediction = widen_wreck_zone(prediction, state.ego[:2], float(state.ego[2]),
                                   np.array([state.ego_length, state.ego_width]) / 2.0, dt_sim=state.dt_sim)
     exempt = np.zeros(prediction.n, dtype=bool)
@@ -922,7 +924,7 @@ class PrimitivePlanner:
             # the rest, and braking is the ego's answer to them (merge-v0 with AggressiveVehicle traffic, seed 13704,
             # unseen: a car 4.8 m ahead in the next lane and 4.8 m/s slower, its decision due, cut in; the ego,
             # planning as if it stayed, drove on into it). A car behind that cuts in is its follower's to answer
-            ctx = build_context(state, cfg, t_max, lane_changes_due_s=cfg.replan_period_s)
+            ctx = build_context(state, cfg, t_max, imminent_lane_changes=True)
             self._rss = ctx.rss
             info = PlanInfo()
             traj = self._search(ctx, yd0, info)

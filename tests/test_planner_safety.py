@@ -871,8 +871,7 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     closes only 0.67 m per frame and the push is along the lane; and so it is for two wrecks in line, one sliding
     into the other at 5 m/s (exit-v0 seed 8263), unless the wreck in front touches a third: then the overlap grows
     towards two frames' closing, and the pair is widened (seed 12053); so it is if a car not yet crashed runs into the
-    back of the sliding one. A road user whose wider box would already
-    overlap the ego's keeps its own."""
+    back of the sliding one. A road user whose wider box would already overlap the ego's keeps its own."""
     from planner._prediction import Prediction, widen_wreck_zone
 
     times = np.arange(0.0, 2.05, 0.1)
