@@ -21,16 +21,17 @@ complete only up to the beam: a sequence whose first edge is not among the best 
 found. The plan returned is that leaf's sequence; the closed loop executes ``replan_period_s`` of it.
 
 Safety. Edges that collide with a predicted road user (inflated boxes), leave the road, or exceed the
-curvature or lateral-acceleration limits are discarded. When no first edge survives, the plan is an
-stop in lane (the gentlest braking from ``comfort_decel`` to ``emergency_decel`` that passes the checks, else
-:func:`emergency_plan`: ``emergency_decel``, or ``max_brake``, the vehicle's braking limit, where only that
-avoids a predicted box overlap; lane centre; mid lane change, along the other lane the ego overlaps where only that
-stays clear). When no sequence reaches the horizon and the
-best short one, continued by a hard stop (``emergency_decel``, straight on), fails the collision check,
-the plan is the gentlest in-lane braking (``comfort_decel`` .. ``emergency_decel``) that passes it:
-without this the ego kept executing 1 s plans that did not brake while closing on a slow leader with the
-next lane taken (highway-fast-v0 seed 37). ``plan`` has no failure path: every branch returns an array
-of shape (n, 5).
+curvature or lateral-acceleration limits are discarded. A whole plan that takes the ego where a follower's IDM
+stops seeing it (more than 5 m past the end of the follower's lane, :mod:`planner._blind`), too close for the
+follower to brake once it sees it again, is discarded too, and the next cheapest leaf is taken. When no first
+edge survives, the plan is a stop in lane (the gentlest braking from ``comfort_decel`` to ``emergency_decel``
+that passes the checks, else :func:`emergency_plan`: ``emergency_decel``, or ``max_brake``, the vehicle's braking
+limit, where only that avoids a predicted box overlap; lane centre; mid lane change, along the other lane the ego
+overlaps where only that stays clear). When no sequence reaches the horizon and the best short one, continued
+by a hard stop (``emergency_decel``, straight on), fails the collision check, the plan is the gentlest in-lane
+braking (``comfort_decel`` .. ``emergency_decel``) that passes it: without this the ego kept executing 1 s plans
+that did not brake while closing on a slow leader with the next lane taken (highway-fast-v0 seed 37). ``plan`` has
+no failure path: every branch returns an array of shape (n, 5).
 
 Oncoming lanes. A lane that lies on top of a lane of the opposite direction (two-way-v0's lane 0,
 :func:`shared_opposite_lanes`) is for overtaking only: a leaf may end in it only while the ego is already in it
@@ -57,6 +58,7 @@ from highway_env.road.lane import AbstractLane, StraightLane
 from numpy.typing import NDArray
 
 from mplib import MotionPrimitiveLibrary, wrap_angle
+from planner._blind import BlindFollower, blind_followers, blind_threat
 from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
 from planner._junction import (
@@ -170,6 +172,9 @@ class SearchContext:
     lane_changes : int
         How many of the prediction's road users, the last ones, are lane changes that MOBIL may start
         (:func:`planner._prediction.with_lane_changes`) rather than road users.
+    blind : tuple of BlindFollower
+        Road users behind the ego that lose sight of it where it leaves their lane (:mod:`planner._blind`): a plan
+        that stands in such a blind stretch too close ahead of one is rejected like a colliding one.
     """
 
     state: WorldState
@@ -193,6 +198,7 @@ class SearchContext:
     lane_gap: NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     contraflow: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     lane_changes: int = 0
+    blind: tuple[BlindFollower, ...] = ()
 
 
 def _crosses_strips(ctx: SearchContext, pts: FloatArray, valid: NDArray[np.bool_], end_xy: FloatArray
@@ -344,7 +350,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float, immine
                         exempt_follower=exempt, branching=branching, lane_boxes=boxes,
                         lane_geometry=lane_table([lane for _, lane in lanes]), gate=gate, route_path=route_path,
                         rss_allow=allow, rss=rss, lane_gap=lane_gaps(lanes), contraflow=contraflow,
-                        lane_changes=prediction.n - n_own)
+                        lane_changes=prediction.n - n_own,
+                        blind=blind_followers(state, float(times[-1]), config.perception_range))
     if gate is not None and gate.is_open and path.s_ego <= gate.s_exit:
         go = lane_following_plan(state, path, decel=0.0, horizon_s=config.horizon_s, dt=config.dt,
                                  accel=config.junction_accel)
@@ -508,6 +515,11 @@ def _following_go_plan(state: WorldState, path: ReferencePath, prediction: Predi
         cap = float(go[q, 4])
         if np.any(lead):
             j = int(np.flatnonzero(lead)[np.argmin(rear[lead, q - 1])])
+            if prediction.crashed is not None and prediction.crashed[j]:
+                # a wreck does not drive on: following it is standing in the junction, out of the place where the
+                # ego stands now (intersection-v0 seed 14192, unseen: it left a place at the entry where its
+                # follower saw it, for one in the crossing, and braked short of it where the follower did not)
+                return None
             gap = float(rear[j, q - 1]) - s_front - FOLLOW_GAP_M
             cap = min(cap, max(float(speed[j, q - 1]) + gap / FOLLOW_HEADWAY_S, 0.0))
         v[q] = min(max(cap, v[q - 1] - cfg.emergency_decel * dt, 0.0), v[q - 1] + cfg.junction_accel * dt)
@@ -557,7 +569,7 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
         margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth, dt=cfg.dt,
         ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
         pred_crashed=pred.crashed, rss=ctx.rss, rss_allow=ctx.rss_allow, pred_frame=pred.frame)
-    return bool(collides[0])
+    return bool(collides[0]) or blind_threat(ctx.blind, plan, 0.5 * ctx.state.ego_length)
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
@@ -1064,9 +1076,20 @@ class PrimitivePlanner:
         # a plan that is verified (collision-free, feasible, on the road) up to the horizon beats any
         # shorter one, whatever its extrapolated cost: the shorter one hides what comes after its end
         complete_leaves = [(c, i) for c, i in leaves if nodes["k"][i] >= horizon_k]
-        best_cost, best = min(complete_leaves or leaves)
+        pool = sorted(complete_leaves or leaves)
+        best_cost, best = pool[0]
         plan = self._reconstruct(nodes, best, info)
-        if not complete_leaves and _plan_collides(ctx, cfg, _with_hard_stop(plan, horizon_k, cfg)):
+        # a follower that loses sight of the ego where the plan takes it (planner._blind) is checked on whole plans
+        # only: its IDM depends on the ego's motion from the decision on. The next cheapest leaf takes over
+        blind = bool(ctx.blind) and blind_threat(ctx.blind, plan, 0.5 * st.ego_length)
+        for cost, leaf in pool[1:] if blind else ():
+            info.sequence = []
+            plan = self._reconstruct(nodes, leaf, info)
+            blind = blind_threat(ctx.blind, plan, 0.5 * st.ego_length)
+            if not blind:
+                best_cost, best = cost, leaf
+                break
+        if blind or (not complete_leaves and _plan_collides(ctx, cfg, _with_hard_stop(plan, horizon_k, cfg))):
             # nothing verified to the horizon, and not even a hard stop after the best short plan is safe
             # (typically closing fast on a slow leader with the neighbour lanes taken): brake in lane now,
             # as gently as passes the check, rather than execute a plan without a continuation

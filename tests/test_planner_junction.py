@@ -888,3 +888,19 @@ def test_intersection_wreck_sliding_into_the_waiting_ego_stays_the_open_kind(see
         assert metrics["collision_other"] and crash["partner_crashed_before"], crash
         assert crash["ego_speed_mps"] < 0.5, crash
         pytest.xfail(f"open: a wreck slid into the ego waiting at its line ({crash['partner_speed_mps']:.1f} m/s)")
+
+
+@pytest.mark.parametrize("seed", [14107, 14192])
+def test_the_ego_does_not_stand_where_its_follower_cannot_see_it(seed):
+    """intersection-v0 seeds 14107 and 14192 (unseen, the defaults): two wrecks blocked the ego's left turn, and it
+    stood 5.0-5.2 m past the end of its entry lane, where highway-env's IDM on that lane no longer sees it (see
+    ``planner._blind``); a car behind it, bound straight on (14192) or left (14107), sped up and ran into it. The plans
+    that take the ego there are rejected now, and the junction's follow plan no longer follows a wreck into the
+    crossing (14192). mplib 0.6.18 collides on both."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library())
+    result = runner.run(seed)
+    runner.close()
+    assert not result.metrics["crashed"], result.metrics["crash"]

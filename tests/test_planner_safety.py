@@ -1203,3 +1203,66 @@ def test_a_constant_speed_plan_centres_as_over_time(base_state):
     plan = lane_following_plan(state, ctx.path, decel=0.0, horizon_s=4.0, dt=0.1, tau_lateral=1.0)
     np.testing.assert_allclose(plan[:, 1] - plan[0, 1], 20.0 * plan[:, 0], atol=1e-9)
     np.testing.assert_allclose(plan[:, 2] - 4.0, -0.8 * np.exp(-plan[:, 0]), atol=1e-9)
+
+
+def _blind_scene(x_ego: float):
+    """Lane a -> b (0..100 m), its continuation b -> c, an ego standing at ``x_ego`` on the road's axis and an IDM car
+    at 80 m, 6 m/s, bound along both lanes (target 10 m/s). Returns the road, the ego and the car."""
+    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.kinematics import Vehicle
+
+    _, road, _ = _two_lane_segments()
+    ego = Vehicle(road, [x_ego, 0.0], 0.0, 0.0)
+    car = IDMVehicle(road, [80.0, 0.0], 0.0, 6.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
+    car.enable_lane_change = False
+    road.vehicles = [ego, car]
+    return road, ego, car
+
+
+@pytest.mark.parametrize(("x_ego", "hit"), [(103.0, False), (104.5, False), (105.5, True), (107.0, True),
+                                              (109.0, True), (116.0, False)])
+def test_a_follower_loses_sight_of_an_ego_standing_past_its_lanes_end_as_highway_env_does(monkeypatch, x_ego, hit):
+    """highway-env's IDM takes for its leader only a road user on its own lane: centre at most 5 m past the lane's end
+    (``on_lane``), until its own centre is 2.5 m short of the end and it looks at the next lane too. An ego standing
+    5.0-5.2 m past the end of its follower's lane, stopped in the junction by two wrecks, was run into at
+    intersection-v0 seeds 14107 and 14192 (unseen): the car braked for it, lost sight of it when it crept 0.2 m on,
+    sped up and saw it again too late. ``blind_threat`` runs the car's IDM against a plan with that rule; here against
+    highway-env's own simulation of the same scene for 10 s, and, driving away at 3 m/s², the ego is no threat."""
+    from planner._blind import blind_followers, blind_threat
+
+    _use_idm_defaults(monkeypatch)
+    road, ego, car = _blind_scene(x_ego)
+    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
+    followers = blind_followers(state, 4.0)
+    assert len(followers) == 1 and followers[0].s0 == pytest.approx(80.0)
+    t = np.arange(41) * 0.1
+    standing = np.column_stack([t, np.full_like(t, x_ego), np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)])
+    going = standing.copy()
+    going[:, 1], going[:, 4] = x_ego + 1.5 * t**2, 3.0 * t
+    crashed = False
+    for _ in range(150):
+        road.act()
+        road.step(1 / 15)
+        crashed = crashed or bool(ego.crashed)
+    assert crashed is hit, "the scene is not what highway-env does"
+    assert blind_threat(followers, standing, 0.5 * ego.LENGTH) is hit
+    assert not blind_threat(followers, going, 0.5 * ego.LENGTH)
+
+
+def test_only_the_nearest_follower_with_nobody_between_can_lose_sight_of_the_ego(monkeypatch):
+    """A car with another road user between it and the ego follows that one; a car past the point where it looks at
+    the next lane, or one that cannot get there within the plans' span, never loses sight of the ego."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from planner._blind import blind_followers
+
+    _use_idm_defaults(monkeypatch)
+    road, ego, car = _blind_scene(106.0)
+    behind = IDMVehicle(road, [60.0, 0.0], 0.0, 6.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
+    far = IDMVehicle(road, [1.0, 0.0], 0.0, 0.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
+    road.vehicles += [behind, far]
+    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
+    assert [f.s0 for f in blind_followers(state, 4.0)] == pytest.approx([80.0])
+    car.position = np.array([98.0, 0.0])  # 2 m short of the end: it looks at the next lane already
+    state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
+    assert blind_followers(state, 4.0) == ()
