@@ -140,22 +140,27 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
     xy = np.array([o.state[:2] for o in kept], dtype=np.float64)
     movable = np.array([o.lane_index is not None and not o.static for o in kept], dtype=bool)
     out = []
+    fastest = {key: max(max(float(kept[i].state[3]) for i in members),
+                        max((kept[i].target_speed or 0.0) for i in members)) for key, members in by_lane.items()}
     for key, members in by_lane.items():
         lane = network.get_lane(key)
         length = float(lane.length)
+        s_see = length - 0.5 * AbstractLane.VEHICLE_LENGTH
+        s_m = lane_local(lane, xy[members])[0]
+        limit = lane.speed_limit
+        v_max = max(fastest[key], 0.0 if limit is None else float(limit))
+        if not np.any((s_m < s_see) & (s_see - s_m <= v_max * span)):  # nobody gets to the lane's end in time
+            continue
         half_width = 0.5 * float(lane.width_at(length)) + 1.0
         s_e, r_e = (float(a[0]) for a in lane_local(lane, ego_xy[None]))
         if abs(r_e) > half_width:
             continue
         along = abs(float(wrap_angle(state.ego[2] - lane_heading(lane, np.array([min(s_e, length)]))[0])))
-        s_see = length - 0.5 * AbstractLane.VEHICLE_LENGTH
-        s_m = lane_local(lane, xy[members])[0]
         ok = (s_m < s_see) & (s_m < s_e)
         if along > BLIND_HEADING or not np.any(ok):
             continue
         j = int(np.flatnonzero(ok)[np.argmax(s_m[ok])])
         o, s_o = kept[members[j]], float(s_m[j])
-        limit = lane.speed_limit
         target = o.target_speed if o.target_speed is not None else float(o.state[3])
         if o.yielding and limit is not None:
             target = float(limit)
