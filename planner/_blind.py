@@ -96,7 +96,7 @@ def _idm_acc(v: float, target: float, idm: tuple[float, ...], gap: float | None,
     return min(max(acc, -acc_max), acc_max)
 
 
-def _free_road_reach(f: BlindFollower, t_max: float, dt: float) -> float:
+def _free_road_reach(f: BlindFollower, t_max: float, dt: float = 0.1) -> float:
     """Distance [m] the road user covers in ``t_max`` [s] by IDM's free-road acceleration."""
     d, v = 0.0, max(f.v0, 0.0)
     for _ in range(int(math.ceil(t_max / dt))):
@@ -139,9 +139,9 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
         return ()
     xy = np.array([o.state[:2] for o in kept], dtype=np.float64)
     movable = np.array([o.lane_index is not None and not o.static for o in kept], dtype=bool)
-    out = []
     fastest = {key: max(max(float(kept[i].state[3]) for i in members),
                         max((kept[i].target_speed or 0.0) for i in members)) for key, members in by_lane.items()}
+    out = []
     for key, members in by_lane.items():
         lane = network.get_lane(key)
         length = float(lane.length)
@@ -176,7 +176,7 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
         f = BlindFollower(lane=lane, half_width=half_width, visible_end=length + AbstractLane.VEHICLE_LENGTH,
                           s_see=s_see, s0=s_o, v0=float(o.state[3]), half_length=0.5 * float(o.length),
                           target=target, idm=o.idm)
-        if s_o + _free_road_reach(f, span, 0.1) >= s_see:
+        if s_o + _free_road_reach(f, span) >= s_see:
             out.append(f)
     return tuple(out)
 
