@@ -139,8 +139,6 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
         return ()
     xy = np.array([o.state[:2] for o in kept], dtype=np.float64)
     movable = np.array([o.lane_index is not None and not o.static for o in kept], dtype=bool)
-    fastest = {key: max(max(float(kept[i].state[3]) for i in members),
-                        max((kept[i].target_speed or 0.0) for i in members)) for key, members in by_lane.items()}
     out = []
     for key, members in by_lane.items():
         lane = network.get_lane(key)
@@ -148,7 +146,8 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
         s_see = length - 0.5 * AbstractLane.VEHICLE_LENGTH
         s_m = lane_local(lane, xy[members])[0]
         limit = lane.speed_limit
-        v_max = max(fastest[key], 0.0 if limit is None else float(limit))
+        v_max = max([0.0 if limit is None else float(limit)]
+                    + [max(float(kept[i].state[3]), kept[i].target_speed or 0.0) for i in members])
         if not np.any((s_m < s_see) & (s_see - s_m <= v_max * span)):  # nobody gets to the lane's end in time
             continue
         half_width = 0.5 * float(lane.width_at(length)) + 1.0

@@ -1076,18 +1076,15 @@ class PrimitivePlanner:
         # a plan that is verified (collision-free, feasible, on the road) up to the horizon beats any
         # shorter one, whatever its extrapolated cost: the shorter one hides what comes after its end
         complete_leaves = [(c, i) for c, i in leaves if nodes["k"][i] >= horizon_k]
-        pool = sorted(complete_leaves or leaves)
-        best_cost, best = pool[0]
-        plan = self._reconstruct(nodes, best, info)
         # a follower that loses sight of the ego where the plan takes it (planner._blind) is checked on whole plans
         # only: its IDM depends on the ego's motion from the decision on. The next cheapest leaf takes over
-        blind = bool(ctx.blind) and blind_threat(ctx.blind, plan, 0.5 * st.ego_length)
-        for cost, leaf in pool[1:] if blind else ():
-            info.sequence = []
+        for q, (cost, leaf) in enumerate(sorted(complete_leaves or leaves)):
+            if q:
+                info.sequence = []
+            best_cost = cost
             plan = self._reconstruct(nodes, leaf, info)
             blind = blind_threat(ctx.blind, plan, 0.5 * st.ego_length)
             if not blind:
-                best_cost, best = cost, leaf
                 break
         if blind or (not complete_leaves and _plan_collides(ctx, cfg, _with_hard_stop(plan, horizon_k, cfg))):
             # nothing verified to the horizon, and not even a hard stop after the best short plan is safe
