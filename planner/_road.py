@@ -7,10 +7,10 @@ exact formulas of highway-env 1.12's :class:`StraightLane`, :class:`SineLane` an
 class. A test checks them against highway-env point by point.
 
 The *reference path* is the centre line of the lane the ego is in, continued along its route (or, without
-a route, along ``RoadNetwork.next_lane``), sampled every ``spacing`` metres. It carries a reference-speed
-profile: the target speed, capped by each lane's speed limit and by a comfortable lateral acceleration in
-curves (v ≤ sqrt(a_lat / κ)), then propagated backwards with a comfortable deceleration so that the
-planner slows down *before* a curve or the end of the road, not in it.
+a route or once the ego has left it, along ``RoadNetwork.next_lane``), sampled every ``spacing`` metres. It
+carries a reference-speed profile: the target speed, capped by each lane's speed limit and by a comfortable
+lateral acceleration in curves (v ≤ sqrt(a_lat / κ)), then propagated backwards with a comfortable deceleration
+so that the planner slows down *before* a curve or the end of the road, not in it.
 """
 
 from __future__ import annotations
@@ -571,9 +571,21 @@ def _starts_beside(network: RoadNetwork, lane: AbstractLane, nxt: LaneIndex) -> 
     return abs(lon) < half and abs(lat) > half
 
 
+#: How far from the nearest lane of its route, in that lane's widths, the ego counts as having left the route.
+#: Where its lanes fork or merge (a roundabout's exits and entries, a junction's branches) highway-env may already
+#: put the ego on the other branch while the route's lane is up to 3.4 m away (roundabout-v0 seeds 0-24).
+OFF_ROUTE_WIDTHS = 1.5
+
+
 def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
-                    route: list[LaneIndex]) -> LaneIndex:
-    """Return the ego's lane if its road is on the route, else the closest lane of a route road."""
+                    route: list[LaneIndex]) -> LaneIndex | None:
+    """Return the ego's lane if its road is on the route, else the closest lane of a route road.
+
+    None where that lane is more than :data:`OFF_ROUTE_WIDTHS` of its widths away: the ego has left its route, and a
+    path that starts on the route's lane would start that far to the side. 20 m up the wrong exit road of
+    intersection-v0 (seed 15446, unseen: it went straight on where the route turned left) the in-lane braking plan,
+    which follows the path, jumped 2.5 m sideways in its first 0.1 s step and took the ego off the road.
+    """
     if any(r[:2] == lane_index[:2] for r in route):
         return lane_index
     best: tuple[float, LaneIndex] | None = None
@@ -583,7 +595,11 @@ def _start_on_route(network: RoadNetwork, lane_index: LaneIndex, position: Float
             d = float(lane.distance(position))
             if best is None or d < best[0]:
                 best = (d, (r[0], r[1], i))
-    return lane_index if best is None else best[1]
+    if best is None:
+        return lane_index
+    lane = network.get_lane(best[1])
+    width = float(lane.width_at(float(lane.local_coordinates(position)[0])))
+    return best[1] if best[0] <= OFF_ROUTE_WIDTHS * width else None
 
 
 def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatArray,
@@ -631,9 +647,13 @@ def reference_path(network: RoadNetwork, lane_index: LaneIndex, position: FloatA
     pos = np.asarray(position, dtype=np.float64)
     route_left: list[LaneIndex] | None = [(r[0], r[1], r[2]) for r in route] if route else None
     if route_left:
-        lane_index = _start_on_route(network, lane_index, pos, route_left)
-        k = next(i for i, r in enumerate(route_left) if r[:2] == lane_index[:2])
-        route_left = route_left[k:]
+        on_route = _start_on_route(network, lane_index, pos, route_left)
+        if on_route is None:  # off its route: along the ego's own lane
+            route_left = None
+        else:
+            lane_index = on_route
+            k = next(i for i, r in enumerate(route_left) if r[:2] == lane_index[:2])
+            route_left = route_left[k:]
     lane = network.get_lane(lane_index)
     s0, _ = lane_local(lane, pos)
     start = float(s0) - length_behind
@@ -771,8 +791,10 @@ def route_lane_chain(network: RoadNetwork, lane_index: LaneIndex, position: Floa
     list of lane index
     """
     route_left: list[LaneIndex] = [(r[0], r[1], r[2]) for r in route]
-    index = _start_on_route(network, (str(lane_index[0]), str(lane_index[1]), int(lane_index[2])),
-                            np.asarray(position, dtype=np.float64), route_left)
+    own = (str(lane_index[0]), str(lane_index[1]), int(lane_index[2]))
+    index = _start_on_route(network, own, np.asarray(position, dtype=np.float64), route_left)
+    if index is None:  # off its route: nothing to chain
+        return [own]
     k = next((i for i, r in enumerate(route_left) if r[:2] == index[:2]), 0)
     route_left = route_left[k:]
     chain = [index]

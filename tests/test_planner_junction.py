@@ -314,6 +314,54 @@ def test_the_ego_keeps_to_its_route_through_a_busy_junction():
     assert lane[:2] in (("ir0", "il1"), ("il1", "o1")), lane  # turned left, as the route says
 
 
+def test_a_path_from_off_the_route_follows_the_egos_own_lane():
+    """The reference path starts on the route's nearest lane while that lane is at most 1.5 of its widths away (a
+    fork: the turn's arc 2.3 m from the straight lane 8 m past the branch point), and on the ego's own lane beyond
+    (20 m up the straight exit road, 20 m from the turn's arc): a path that started on the route there started that
+    far to the side (intersection-v0 seed 15446)."""
+    from planner._road import OFF_ROUTE_WIDTHS, route_lane_chain
+
+    env, state = _intersection_state()
+    net = state.road.network
+    cfg = PlannerConfig()
+    kw = dict(target_speed=cfg.target_speed, respect_speed_limit=True, comfort_lat_acc=cfg.comfort_lat_acc,
+              comfort_decel=cfg.comfort_decel)
+    route = [("o0", "ir0", 0), ("ir0", "il1", None), ("il1", "o1", None)]  # a left turn
+    straight, turn, exit_road = (net.get_lane(li) for li in [("ir0", "il2", 0), ("ir0", "il1", 0), ("il2", "o2", 0)])
+    near = straight.position(8.0, 0.0)
+    assert 2.0 < float(turn.distance(near)) < OFF_ROUTE_WIDTHS * 4.0
+    path = reference_path(net, ("ir0", "il2", 0), near, route, 60.0, **kw)
+    assert path.lane_indices[:2] == [("ir0", "il1", 0), ("il1", "o1", 0)]
+    far = exit_road.position(20.0, 0.0)
+    assert float(turn.distance(far)) > 15.0
+    path = reference_path(net, ("il2", "o2", 0), far, route, 60.0, **kw)
+    assert path.lane_indices[0] == ("il2", "o2", 0)
+    s, r = path.project(far[None, :])
+    assert abs(float(r[0])) < 1e-6 and abs(float(s[0]) - path.s_ego) < 1e-9
+    assert route_lane_chain(net, ("il2", "o2", 0), far, route) == [("il2", "o2", 0)]
+    assert route_lane_chain(net, ("ir0", "il2", 0), near, route)[:2] == [("ir0", "il1", 0), ("il1", "o1", 0)]
+    env.close()
+
+
+def test_an_ego_that_left_its_route_drives_on_along_its_own_lane():
+    """intersection-v0 seed 15446 (unseen, the defaults): the off-route fallback took the ego straight on where its
+    route turned left. 20 m up the straight exit road the search found no plan, and the in-lane braking plan, which
+    followed a path that started on the turn's arc 20 m to the side, jumped 2.5 m sideways in its first 0.1 s step
+    and took the ego across the oncoming lane, off the road. mplib 0.6.19 left the road there; now the ego drives
+    out along the exit road, on the road, and arrives (by highway-env's ``has_arrived``, any exit road)."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library())
+    result = runner.run(15446)
+    lane = runner.driver.unwrapped.vehicle.lane_index
+    runner.close()
+    m = result.metrics
+    assert not m["crashed"] and not m["offroad"] and m["success"] and m["arrived"], m
+    assert lane[:2] == ("il2", "o2"), lane
+    assert m["lat_acc_p95"] < 1.0, m  # 11 m/s² with the jump
+
+
 def test_an_ego_stuck_inside_the_junction_leaves_it_rather_than_stand_in_it():
     """intersection-v0 seed 85 (seeds 50-99, unseen since the route rule above): inside the junction, every edge
     along the route and braking in lane collided with the predicted crossing traffic, so the ego stopped in the
