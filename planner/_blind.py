@@ -44,10 +44,13 @@ BLIND_MARGIN_M = 1.0
 #: [s] after a plan's end the ego is taken to go on at its last speed for this long (a follower arriving just after
 #: the horizon runs into an ego that the plan left standing in its blind stretch)
 BLIND_HOLD_S = 2.0
-#: [rad] a plan sample counts as on a follower's path only while the ego heads along the follower's lane within this
-#: (a car crossing the extension of another lane's end, as at a junction, is that car's crossing traffic, which the
+#: [rad] a road user is a blind follower only where the ego heads along its lane within this at the decision (a car
+#: crossing the extension of another lane's end, as at a junction, is that car's crossing traffic, which the
 #: collision check covers)
 BLIND_HEADING = 0.25 * math.pi
+#: [m] the follower's path is its lane's axis, extended past the lane's end, widened by its half width and this (lane
+#: following in highway-env keeps a car within a few centimetres of the axis)
+BLIND_PATH_MARGIN_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -67,8 +70,8 @@ class BlindFollower:
         short of the lane's end).
     s0, v0 : float
         Its arc length [m] and speed [m/s] at the decision.
-    half_length : float
-        Its half length [m].
+    half_length, path_half_width : float
+        Its half length and half width [m].
     target : float
         Its IDM target speed [m/s] (the lane's limit where it is yielding: the next rule enforcement releases it).
     idm : tuple of 6 floats
@@ -82,6 +85,7 @@ class BlindFollower:
     s0: float
     v0: float
     half_length: float
+    path_half_width: float
     target: float
     idm: tuple[float, float, float, float, float, float]
 
@@ -174,47 +178,71 @@ def blind_followers(state: WorldState, t_max: float, max_range: float | None = N
         assert o.idm is not None  # grouped above
         f = BlindFollower(lane=lane, half_width=half_width, visible_end=length + AbstractLane.VEHICLE_LENGTH,
                           s_see=s_see, s0=s_o, v0=float(o.state[3]), half_length=0.5 * float(o.length),
-                          target=target, idm=o.idm)
+                          path_half_width=0.5 * float(o.width), target=target, idm=o.idm)
         if s_o + _free_road_reach(f, span) >= s_see:
             out.append(f)
     return tuple(out)
 
 
-def blind_threat(blind: tuple[BlindFollower, ...], plan: FloatArray, ego_half_length: float) -> bool:
+def blind_threat(blind: tuple[BlindFollower, ...], plan: FloatArray, ego_half: tuple[float, float]) -> bool:
     """Whether a follower that loses sight of the ego would run into it along ``plan``.
 
     Each follower drives by highway-env's IDM on the plan's time grid (``plan`` (n, 5): ``[t, x, y, θ, v]``, t from
-    0, uniform), then for ``BLIND_HOLD_S`` more with the ego going on at its last speed. Its leader is the ego
-    while the ego is in its lane's corridor, heading along it, and either visible (centre short of
-    ``visible_end``) or the follower has reached ``s_see`` and looks at the next lane; otherwise it accelerates as
-    on a free road. The plan fails where, after the follower has lost sight of the ego, its front comes within
-    ``BLIND_MARGIN_M`` of the ego's rear while the ego is in the corridor (a follower that keeps seeing the ego is
-    the collision check's, which exempts it or checks its prediction).
+    0, uniform), then for ``BLIND_HOLD_S`` more with the ego going on at its last speed and heading. Its leader is
+    the ego where highway-env's IDM sees it: the ego's centre on the follower's lane (within its corridor, short of
+    ``visible_end``), or anywhere once the follower has reached ``s_see`` and looks at the next lane; otherwise it
+    accelerates as on a free road. The plan fails where, after the follower has lost sight of the ego, its front
+    comes within ``BLIND_MARGIN_M`` of the ego's rearmost corner while the ego's body is in the follower's path
+    (within the follower's half width plus ``BLIND_PATH_MARGIN_M`` of its lane's axis, extended past the lane's
+    end). A follower that keeps seeing the ego is the collision check's, which exempts it or checks its prediction.
+
+    The ego's body, not its centre and heading, decides whether it is in the follower's path: an ego turning left
+    off the end of the follower's lane heads away from it by more than 45° while its rear still stands across the
+    lane's axis (intersection-v0 seed 15577 at ``spawn_probability`` 0.8, unseen: two wrecks on the turn, the plans
+    crept on until the ego's heading was 1 rad off the lane, then an emergency stop left it 5.05 m past the lane's
+    end with its rear on the axis, and a straight-on car from its entry lane ran into it).
+
+    Parameters
+    ----------
+    blind : tuple of BlindFollower
+    plan : ndarray of shape (n, 5)
+    ego_half : (float, float)
+        The ego's half length and half width [m].
     """
     if not blind or plan.shape[0] < 2:
         return False
     dt = float(plan[1, 0] - plan[0, 0])
     n_hold = int(round(BLIND_HOLD_S / dt))
+    last = plan[-1]
+    tau = np.arange(1, n_hold + 1) * dt * max(float(last[4]), 0.0)
+    hold = np.column_stack([last[0] + np.arange(1, n_hold + 1) * dt, last[1] + tau * math.cos(last[3]),
+                            last[2] + tau * math.sin(last[3]), np.full(n_hold, last[3]), np.full(n_hold, last[4])])
+    path = np.concatenate([plan, hold])
+    n = path.shape[0]
+    c, sn = np.cos(path[:, 3]), np.sin(path[:, 3])
+    hl, hw = ego_half
+    lon = np.array([hl, hl, -hl, -hl])
+    lat = np.array([hw, -hw, hw, -hw])
+    corners = np.stack([path[:, 1:2] + lon * c[:, None] - lat * sn[:, None],
+                        path[:, 2:3] + lon * sn[:, None] + lat * c[:, None]], axis=-1)  # (n, 4, 2)
+    v_e = np.maximum(path[:, 4], 0.0)
     for f in blind:
-        s, r = lane_local(f.lane, plan[:, 1:3])
-        heading = lane_heading(f.lane, np.minimum(s, f.lane.length))
-        corridor = (np.abs(r) <= f.half_width) & (np.abs(wrap_angle(plan[:, 3] - heading)) <= BLIND_HEADING)
-        v_e = np.maximum(plan[:, 4], 0.0)
-        n = s.shape[0]
+        s, r = lane_local(f.lane, path[:, 1:3])
+        s_b, r_b = (a.reshape(n, 4) for a in lane_local(f.lane, corners.reshape(-1, 2)))
+        rear = s_b.min(axis=1)
+        strip = f.path_half_width + BLIND_PATH_MARGIN_M
+        in_path = (r_b.max(axis=1) >= -strip) & (r_b.min(axis=1) <= strip)
+        on_lane = (np.abs(r) <= f.half_width) & (s < f.visible_end)
         s_f, v_f = f.s0, max(f.v0, 0.0)
         lost = False
-        for k in range(n + n_hold):
-            q = min(k, n - 1)
-            s_k = float(s[q]) + (k - q) * dt * float(v_e[-1])
-            v_k = float(v_e[q])
-            if corridor[q]:
-                if lost and s_k - ego_half_length - (s_f + f.half_length) < BLIND_MARGIN_M:
+        for k in range(n):
+            ahead = float(s[k]) > s_f
+            seen = ahead and (bool(on_lane[k]) or s_f >= f.s_see)
+            if in_path[k] and float(s_b[k].max()) > s_f:
+                if lost and float(rear[k]) - (s_f + f.half_length) < BLIND_MARGIN_M:
                     return True
-                seen = s_k < f.visible_end or s_f >= f.s_see
                 lost = lost or not seen
-            else:
-                seen = False
-            acc = _idm_acc(v_f, f.target, f.idm, s_k - s_f if seen else None, v_k)
+            acc = _idm_acc(v_f, f.target, f.idm, float(s[k]) - s_f if seen else None, float(v_e[k]))
             v_new = max(v_f + acc * dt, 0.0)
             s_f += 0.5 * (v_f + v_new) * dt
             v_f = v_new

@@ -569,7 +569,7 @@ def _plan_collides(ctx: SearchContext, cfg: PlannerConfig, plan: FloatArray) -> 
         margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth, dt=cfg.dt,
         ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
         pred_crashed=pred.crashed, rss=ctx.rss, rss_allow=ctx.rss_allow, pred_frame=pred.frame)
-    return bool(collides[0]) or blind_threat(ctx.blind, plan, 0.5 * ctx.state.ego_length)
+    return bool(collides[0]) or blind_threat(ctx.blind, plan, (0.5 * ctx.state.ego_length, 0.5 * ctx.state.ego_width))
 
 
 _BOX_CACHE: dict[int, tuple[object, FloatArray]] = {}
@@ -1083,7 +1083,7 @@ class PrimitivePlanner:
                 info.sequence = []
             best_cost = cost
             plan = self._reconstruct(nodes, leaf, info)
-            blind = blind_threat(ctx.blind, plan, 0.5 * st.ego_length)
+            blind = blind_threat(ctx.blind, plan, (0.5 * st.ego_length, 0.5 * st.ego_width))
             if not blind:
                 break
         if blind or (not complete_leaves and _plan_collides(ctx, cfg, _with_hard_stop(plan, horizon_k, cfg))):

@@ -938,17 +938,18 @@ def test_intersection_wreck_sliding_into_the_waiting_ego_stays_the_open_kind(see
         pytest.xfail(f"open: a wreck slid into the ego waiting at its line ({crash['partner_speed_mps']:.1f} m/s)")
 
 
-@pytest.mark.parametrize("seed", [14107, 14192])
-def test_the_ego_does_not_stand_where_its_follower_cannot_see_it(seed):
+@pytest.mark.parametrize(("seed", "env_config"), [(14107, None), (14192, None), (15577, {"spawn_probability": 0.8})])
+def test_the_ego_does_not_stand_where_its_follower_cannot_see_it(seed, env_config):
     """intersection-v0 seeds 14107 and 14192 (unseen, the defaults): two wrecks blocked the ego's left turn, and it
     stood 5.0-5.2 m past the end of its entry lane, where highway-env's IDM on that lane no longer sees it (see
     ``planner._blind``); a car behind it, bound straight on (14192) or left (14107), sped up and ran into it. The plans
     that take the ego there are rejected now, and the junction's follow plan no longer follows a wreck into the
-    crossing (14192). mplib 0.6.18 collides on both."""
+    crossing (14192). mplib 0.6.18 collides on both. 15577 (``spawn_probability`` 0.8, unseen) is the same with the
+    ego's heading 1 rad off the entry lane and its rear on the lane's axis; mplib 0.6.19 collides there."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
-    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library())
+    runner = EpisodeRunner("intersection-v0", "primitives", bundled_library(), env_config=env_config)
     result = runner.run(seed)
     runner.close()
     assert not result.metrics["crashed"], result.metrics["crash"]

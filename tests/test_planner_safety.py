@@ -1245,8 +1245,45 @@ def test_a_follower_loses_sight_of_an_ego_standing_past_its_lanes_end_as_highway
         road.step(1 / 15)
         crashed = crashed or bool(ego.crashed)
     assert crashed is hit, "the scene is not what highway-env does"
-    assert blind_threat(followers, standing, 0.5 * ego.LENGTH) is hit
-    assert not blind_threat(followers, going, 0.5 * ego.LENGTH)
+    assert blind_threat(followers, standing, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH)) is hit
+    assert not blind_threat(followers, going, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH))
+
+
+@pytest.mark.parametrize(("pose", "hit"), [((104.0, 1.0, 1.0), False), ((106.0, 1.0, 0.8), True),
+                                          ((107.0, 1.6, 1.0), True), ((108.0, 2.0, 1.2), True)])
+def test_an_ego_turned_away_from_the_lane_still_blocks_it_with_its_rear(monkeypatch, pose, hit):
+    """An ego that turned left off the end of its follower's lane heads 0.8-1.2 rad away from it, but its rear still
+    stands across the lane's axis, where the follower, blind to it, runs into it (intersection-v0 seed 15577 at
+    ``spawn_probability`` 0.8, unseen: the plans crept on until the ego's heading was 1 rad off the lane, and the
+    check, which then took the ego for crossing traffic, passed them). ``blind_threat`` now asks whether the ego's
+    body is in the follower's path; it agrees with highway-env's simulation of the standing ego for 10 s. The
+    follower is listed at the decision, where the ego still heads 0.3 rad off its lane, as in 15577."""
+    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from planner._blind import blind_followers, blind_threat
+
+    _use_idm_defaults(monkeypatch)
+    x, y, heading = pose
+    followers = None
+    for h in (0.3, heading):  # the decision, then the pose the plan stands in
+        _, road, _ = _two_lane_segments()
+        ego = Vehicle(road, [x, y], h, 0.0)
+        car = IDMVehicle(road, [80.0, 0.0], 0.0, 6.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
+        car.enable_lane_change = False
+        road.vehicles = [ego, car]
+        if followers is None:
+            followers = blind_followers(WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15), 4.0)
+    assert len(followers) == 1
+    crashed = False
+    for _ in range(150):
+        road.act()
+        road.step(1 / 15)
+        crashed = crashed or bool(ego.crashed)
+    assert crashed is hit, "the scene is not what highway-env does"
+    t = np.arange(41) * 0.1
+    standing = np.column_stack([t, np.full_like(t, x), np.full_like(t, y), np.full_like(t, heading), 0.0 * t])
+    assert blind_threat(followers, standing, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH)) is hit
 
 
 def test_only_the_nearest_follower_with_nobody_between_can_lose_sight_of_the_ego(monkeypatch):
