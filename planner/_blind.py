@@ -229,20 +229,20 @@ def blind_threat(blind: tuple[BlindFollower, ...], plan: FloatArray, ego_half: t
     for f in blind:
         s, r = lane_local(f.lane, path[:, 1:3])
         s_b, r_b = (a.reshape(n, 4) for a in lane_local(f.lane, corners.reshape(-1, 2)))
-        rear = s_b.min(axis=1)
         strip = f.path_half_width + BLIND_PATH_MARGIN_M
-        in_path = (r_b.max(axis=1) >= -strip) & (r_b.min(axis=1) <= strip)
-        on_lane = (np.abs(r) <= f.half_width) & (s < f.visible_end)
+        in_path = ((r_b.max(axis=1) >= -strip) & (r_b.min(axis=1) <= strip)).tolist()
+        on_lane = ((np.abs(r) <= f.half_width) & (s < f.visible_end)).tolist()
+        # plain floats for the loop: numpy scalars there cost more than the IDM step itself
+        s_c, rear, front, v_l = s.tolist(), s_b.min(axis=1).tolist(), s_b.max(axis=1).tolist(), v_e.tolist()
         s_f, v_f = f.s0, max(f.v0, 0.0)
         lost = False
         for k in range(n):
-            ahead = float(s[k]) > s_f
-            seen = ahead and (bool(on_lane[k]) or s_f >= f.s_see)
-            if in_path[k] and float(s_b[k].max()) > s_f:
-                if lost and float(rear[k]) - (s_f + f.half_length) < BLIND_MARGIN_M:
+            seen = s_c[k] > s_f and (on_lane[k] or s_f >= f.s_see)
+            if in_path[k] and front[k] > s_f:
+                if lost and rear[k] - (s_f + f.half_length) < BLIND_MARGIN_M:
                     return True
                 lost = lost or not seen
-            acc = _idm_acc(v_f, f.target, f.idm, float(s[k]) - s_f if seen else None, float(v_e[k]))
+            acc = _idm_acc(v_f, f.target, f.idm, s_c[k] - s_f if seen else None, v_l[k])
             v_new = max(v_f + acc * dt, 0.0)
             s_f += 0.5 * (v_f + v_new) * dt
             v_f = v_new
