@@ -31,6 +31,7 @@ from highway_env.road.lane import AbstractLane
 from numpy.typing import NDArray
 
 from mplib import wrap_angle
+from planner._collision import box_corners
 from planner._prediction import _in_range
 from planner._road import lane_heading, lane_local
 from planner._world import WorldState
@@ -219,12 +220,7 @@ def blind_threat(blind: tuple[BlindFollower, ...], plan: FloatArray, ego_half: t
                             last[2] + tau * math.sin(last[3]), np.full(n_hold, last[3]), np.full(n_hold, last[4])])
     path = np.concatenate([plan, hold])
     n = path.shape[0]
-    c, sn = np.cos(path[:, 3]), np.sin(path[:, 3])
-    hl, hw = ego_half
-    lon = np.array([hl, hl, -hl, -hl])
-    lat = np.array([hw, -hw, hw, -hw])
-    corners = np.stack([path[:, 1:2] + lon * c[:, None] - lat * sn[:, None],
-                        path[:, 2:3] + lon * sn[:, None] + lat * c[:, None]], axis=-1)  # (n, 4, 2)
+    corners = box_corners(path[:, 1:3], path[:, 3], np.broadcast_to(np.asarray(ego_half, dtype=np.float64), (n, 2)))
     v_e = np.maximum(path[:, 4], 0.0)
     for f in blind:
         s, r = lane_local(f.lane, path[:, 1:3])
