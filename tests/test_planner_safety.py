@@ -1205,18 +1205,29 @@ def test_a_constant_speed_plan_centres_as_over_time(base_state):
     np.testing.assert_allclose(plan[:, 2] - 4.0, -0.8 * np.exp(-plan[:, 0]), atol=1e-9)
 
 
-def _blind_scene(x_ego: float):
-    """Lane a -> b (0..100 m), its continuation b -> c, an ego standing at ``x_ego`` on the road's axis and an IDM car
-    at 80 m, 6 m/s, bound along both lanes (target 10 m/s). Returns the road, the ego and the car."""
+def _blind_scene(x_ego: float, y_ego: float = 0.0, heading: float = 0.0):
+    """Lane a -> b (0..100 m), its continuation b -> c, an ego standing at (``x_ego``, ``y_ego``) with ``heading``
+    (by default on the road's axis, along it) and an IDM car at 80 m, 6 m/s, bound along both lanes (target
+    10 m/s). Returns the road, the ego and the car."""
     from highway_env.vehicle.behavior import IDMVehicle
     from highway_env.vehicle.kinematics import Vehicle
 
     _, road, _ = _two_lane_segments()
-    ego = Vehicle(road, [x_ego, 0.0], 0.0, 0.0)
+    ego = Vehicle(road, [x_ego, y_ego], heading, 0.0)
     car = IDMVehicle(road, [80.0, 0.0], 0.0, 6.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
     car.enable_lane_change = False
     road.vehicles = [ego, car]
     return road, ego, car
+
+
+def _ego_crashes_within_10_s(road, ego) -> bool:
+    """Run highway-env's own simulation of the road for 10 s (15 Hz); whether the ego crashes."""
+    crashed = False
+    for _ in range(150):
+        road.act()
+        road.step(1 / 15)
+        crashed = crashed or bool(ego.crashed)
+    return crashed
 
 
 @pytest.mark.parametrize(("x_ego", "hit"), [(103.0, False), (104.5, False), (105.5, True), (107.0, True),
@@ -1239,12 +1250,7 @@ def test_a_follower_loses_sight_of_an_ego_standing_past_its_lanes_end_as_highway
     standing = np.column_stack([t, np.full_like(t, x_ego), np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)])
     going = standing.copy()
     going[:, 1], going[:, 4] = x_ego + 1.5 * t**2, 3.0 * t
-    crashed = False
-    for _ in range(150):
-        road.act()
-        road.step(1 / 15)
-        crashed = crashed or bool(ego.crashed)
-    assert crashed is hit, "the scene is not what highway-env does"
+    assert _ego_crashes_within_10_s(road, ego) is hit, "the scene is not what highway-env does"
     assert blind_threat(followers, standing, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH)) is hit
     assert not blind_threat(followers, going, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH))
 
@@ -1258,29 +1264,15 @@ def test_an_ego_turned_away_from_the_lane_still_blocks_it_with_its_rear(monkeypa
     check, which then took the ego for crossing traffic, passed them). ``blind_threat`` now asks whether the ego's
     body is in the follower's path; it agrees with highway-env's simulation of the standing ego for 10 s. The
     follower is listed at the decision, where the ego still heads 0.3 rad off its lane, as in 15577."""
-    from highway_env.vehicle.behavior import IDMVehicle
-    from highway_env.vehicle.kinematics import Vehicle
-
     from planner._blind import blind_followers, blind_threat
 
     _use_idm_defaults(monkeypatch)
     x, y, heading = pose
-    followers = None
-    for h in (0.3, heading):  # the decision, then the pose the plan stands in
-        _, road, _ = _two_lane_segments()
-        ego = Vehicle(road, [x, y], h, 0.0)
-        car = IDMVehicle(road, [80.0, 0.0], 0.0, 6.0, target_speed=10.0, route=[("a", "b", 0), ("b", "c", 0)])
-        car.enable_lane_change = False
-        road.vehicles = [ego, car]
-        if followers is None:
-            followers = blind_followers(WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15), 4.0)
+    road, ego, _ = _blind_scene(x, y, 0.3)  # the decision
+    followers = blind_followers(WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15), 4.0)
     assert len(followers) == 1
-    crashed = False
-    for _ in range(150):
-        road.act()
-        road.step(1 / 15)
-        crashed = crashed or bool(ego.crashed)
-    assert crashed is hit, "the scene is not what highway-env does"
+    road, ego, _ = _blind_scene(x, y, heading)  # the pose the plan stands in
+    assert _ego_crashes_within_10_s(road, ego) is hit, "the scene is not what highway-env does"
     t = np.arange(41) * 0.1
     standing = np.column_stack([t, np.full_like(t, x), np.full_like(t, y), np.full_like(t, heading), 0.0 * t])
     assert blind_threat(followers, standing, (0.5 * ego.LENGTH, 0.5 * ego.WIDTH)) is hit
