@@ -27,7 +27,8 @@ follower to brake once it sees it again, is discarded too, and the next cheapest
 edge survives, the plan is a stop in lane (the gentlest braking from ``comfort_decel`` to ``emergency_decel``
 that passes the checks, else :func:`emergency_plan`: ``emergency_decel``, or ``max_brake``, the vehicle's braking
 limit, where only that avoids a predicted box overlap; lane centre; mid lane change, along the other lane the ego
-overlaps where only that stays clear). When no sequence reaches the horizon and the best short one, continued
+overlaps where only that stays clear; at walking pace, where every stop meets a predicted box, backing away in
+its lane, :func:`reverse_escape`). When no sequence reaches the horizon and the best short one, continued
 by a hard stop (``emergency_decel``, straight on), fails the collision check, the plan is the gentlest in-lane
 braking (``comfort_decel`` .. ``emergency_decel``) that passes it: without this the ego kept executing 1 s plans
 that did not brake while closing on a slow leader with the next lane taken (highway-fast-v0 seed 37). ``plan`` has
@@ -652,6 +653,8 @@ class PlanInfo:
         No plan reached the horizon and an in-lane braking plan was returned instead.
     way_out : bool
         The go profile along the ego's own lane (``SearchContext.way_out``) replaced the search plan.
+    reverse : bool
+        The ego backs away from a predicted impact that no stop avoids, or stops backing (:func:`reverse_escape`).
     sequence : list of (primitive index, Δθ, Δv, T)
         The primitives of the returned plan.
     """
@@ -664,6 +667,7 @@ class PlanInfo:
     junction_go: bool = False
     braking: bool = False
     way_out: bool = False
+    reverse: bool = False
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
@@ -794,6 +798,9 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     aborted or completed, is taken if it stays clear of every box (exit-v0 seed 3905 with ``lanes_count`` 4 and
     three heading goals, unseen: 2.3 m into a lane change towards a pile of wrecks, the ego stopped beside the pile,
     where a car that ran into it was pushed into the ego; braking back in its own lane stayed 4 m clear).
+
+    Where every one of these runs into a predicted box, the ego at walking pace backs away in its lane if that
+    stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at its line).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
@@ -812,7 +819,178 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
             plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
             if not _plan_collides(boxes_only, cfg, plan):
                 return plan
-    return fallback
+    escape = reverse_escape(ctx, cfg)
+    return fallback if escape is None else escape
+
+
+#: [m/s] an ego slower than minus this is backing away (:meth:`PrimitivePlanner.plan` then only stops or backs on)
+REVERSING_MPS = 1e-3
+#: [m] back distances the reverse escape tries, shortest first (:func:`reverse_escape`)
+REVERSE_BACK_M = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+#: the reverse escape's box margins (``margin_long``, ``margin_lat``, ``margin_growth``) as shares of the search's,
+#: tried in turn: where standing is predicted to be hit, a way back that keeps less margin beats none
+REVERSE_MARGIN_SCALES = (1.0, 0.5, 0.0)
+#: [m/s^2] accelerations of the reverse escape, gentlest first (capped at ``emergency_decel``)
+REVERSE_ACCEL = (2.0, 4.0, 6.0)
+
+
+def reverse_plan(state: WorldState, *, accel: float, back_m: float, max_speed: float, horizon_s: float,
+                 dt: float) -> FloatArray:
+    """Back straight away along the ego's heading by ``back_m`` and stand, at ``accel`` and up to ``max_speed``.
+
+    Rolling forward, the ego first brakes to a stand at ``accel``, and ``back_m`` counts from there. Backing already,
+    it counts from here, and a ``back_m`` shorter than its stopping distance at ``accel`` brakes at once. The speed
+    profile is exact (constant-acceleration phases, sampled every ``dt``): triangular, or trapezoidal at
+    ``max_speed``. The heading stays the ego's: highway-env's vehicles reverse along their heading, and the escape
+    is only tried where the ego stands in its lane (:func:`reverse_escape`).
+
+    Returns
+    -------
+    ndarray of shape (n, 5)
+        ``[t, x, y, θ, v]`` with ``t`` from 0 [s], ``v`` < 0 while backing; ``horizon_s`` long, or longer, up to
+        the stand, where the profile takes longer (so that :func:`keep_backing` can follow it to its end).
+    """
+    x0, y0, th0, v0 = (float(c) for c in state.ego)
+    phases: list[tuple[float, float, float]] = []  # (duration [s], start speed [m/s], acceleration [m/s^2]), signed
+    if v0 > 0.0:
+        phases.append((v0 / accel, v0, -accel))
+    u0 = max(-v0, 0.0)  # [m/s] backing speed
+    top = max(max_speed, u0)
+    if back_m <= u0 * u0 / (2.0 * accel):
+        phases.append((u0 / accel, -u0, accel))
+    else:
+        peak = math.sqrt(accel * back_m + 0.5 * u0 * u0)  # [m/s] of a triangular profile
+        if peak <= top:
+            phases += [((peak - u0) / accel, -u0, -accel), (peak / accel, -peak, accel)]
+        else:
+            cruise = back_m - (2.0 * top * top - u0 * u0) / (2.0 * accel)  # [m] at top speed
+            phases += [((top - u0) / accel, -u0, -accel), (cruise / top, -top, 0.0), (top / accel, -top, accel)]
+    t_end = sum(p[0] for p in phases)  # [s] standing from here on
+    n = max(int(math.ceil(max(horizon_s, t_end) / dt - 1e-9)) + 1, 2)
+    t = np.arange(n) * dt
+    v = np.zeros(n)
+    s = np.zeros(n)  # [m] signed travel along the heading
+    t_start = s_start = 0.0
+    for duration, v_start, a in phases:
+        later = t >= t_start
+        tau = np.minimum(t[later] - t_start, duration)
+        s[later] = s_start + v_start * tau + 0.5 * a * tau * tau
+        inside = later & (t < t_start + duration)
+        v[inside] = v_start + a * (t[inside] - t_start)
+        s_start += v_start * duration + 0.5 * a * duration * duration
+        t_start += duration
+    return np.column_stack([t, x0 + s * math.cos(th0), y0 + s * math.sin(th0), np.full(n, th0), v])
+
+
+def reverse_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
+    """Back away from a predicted impact that no stop avoids, as far as stays clear.
+
+    Tried only where every in-lane braking plan runs into a predicted road user's box (:func:`emergency_plan`), and
+    only at walking pace (``|v| ≤ max_reverse_speed``). The typical case is a wreck of two other cars that slides at
+    its crash heading into the ego standing at a junction's line (intersection-v0 seeds 192 and 16080 at
+    ``spawn_probability`` 0.9): highway-env's crashed vehicles brake to a stop within ``v · 1 s``, so a few metres
+    backwards clear them where standing cannot. The farthest clear distance is taken, not the shortest, because a
+    wreck's slide is the least certain part of the prediction: a pile of wrecks pushes on (intersection-v0 seed 554:
+    backing 0.6 m, the shortest that cleared the prediction, left the ego in the pile's way).
+
+    Each plan (:func:`reverse_plan`, back distances :data:`REVERSE_BACK_M`, accelerations :data:`REVERSE_ACCEL` up to
+    ``emergency_decel``, the gentlest that passes) must stay in the ego's lane and clear every predicted box. The
+    followers behind the ego in its lane, whose predicted boxes do not brake for a reversing ego, are checked by the
+    RSS rule for a new follower instead (:func:`_room_behind`); a follower that may not see the ego
+    (:mod:`planner._blind`) and every other road user keep the box check. None where nothing passes, or where
+    ``max_reverse_speed`` is 0.
+    """
+    state = ctx.state
+    v0 = float(state.ego[3])
+    if cfg.max_reverse_speed <= 0.0 or abs(v0) > cfg.max_reverse_speed:
+        return None
+    lane = state.road.network.get_lane(state.ego_lane_index)
+    checked = replace(ctx, rss=None)
+    room = _room_behind(ctx, cfg, lane)
+    accels = [a for a in REVERSE_ACCEL if a <= cfg.emergency_decel + 1e-9] or [cfg.emergency_decel]
+    plans = []
+    for back in sorted((b for b in REVERSE_BACK_M if b <= room), reverse=True):
+        for accel in accels:
+            plan = reverse_plan(state, accel=accel, back_m=back, max_speed=cfg.max_reverse_speed,
+                                horizon_s=cfg.horizon_s, dt=cfg.dt)
+            if not _stays_in_lane(plan, lane):
+                break  # the same distance at another acceleration leaves it too
+            plans.append(plan)
+    for scale in REVERSE_MARGIN_SCALES:
+        margins = cfg if scale == 1.0 else replace(cfg, margin_long=scale * cfg.margin_long,
+                                                   margin_lat=scale * cfg.margin_lat,
+                                                   margin_growth=scale * cfg.margin_growth)
+        for plan in plans:
+            if not _plan_collides(checked, margins, plan):
+                return plan
+    return None
+
+
+def _stays_in_lane(plan: FloatArray, lane: AbstractLane) -> bool:
+    """Whether every sample's centre of ``plan`` lies within ``lane`` (between its start and end, inside its edges)."""
+    s, r = lane_local(lane, plan[:, 1:3])
+    return bool(np.all(s >= 0.0) and np.all(s <= float(lane.length))
+                and np.all(np.abs(r) <= 0.5 * float(lane.width_at(0.0))))
+
+
+def _room_behind(ctx: SearchContext, cfg: PlannerConfig, lane: AbstractLane) -> float:
+    """How far [m] the ego may back in its lane and leave every follower its RSS distance (inf: none behind).
+
+    The followers are ``ctx.exempt_follower``: behind the ego in its lane, where highway-env's IDM sees it. Each at
+    bumper gap ``d`` and speed ``v`` leaves ``d − v ρ − v² / (2 b) − rss_min_gap``.
+    """
+    idx = np.flatnonzero(ctx.exempt_follower)
+    if idx.size == 0:
+        return math.inf
+    pred = ctx.prediction
+    s_ego = float(lane_local(lane, ctx.state.ego[None, :2])[0][0])
+    s_f, _ = lane_local(lane, pred.xy[idx, 0])
+    v = np.maximum(pred.speed[idx], 0.0)
+    gap = s_ego - s_f - 0.5 * (ctx.state.ego_length + pred.length[idx])
+    rho, b = cfg.rss_follower_response_s, cfg.rss_follower_brake
+    return float(np.min(gap - v * rho - v * v / (2.0 * b) - cfg.rss_min_gap))
+
+
+def keep_backing(ctx: SearchContext, cfg: PlannerConfig, previous: FloatArray | None, elapsed: float) -> FloatArray:
+    """While the ego backs away (:func:`reverse_escape`): go on with the escape while it stays clear, else stand.
+
+    ``previous`` is the last plan, ``elapsed`` [s] the time since it was made. Its rest (the ego follows it exactly,
+    kinematic tracking) is checked again, as :func:`reverse_escape` checks a new one. Where it fails, a new escape
+    from here is tried, then the gentlest stop (:data:`REVERSE_ACCEL`) that stays clear, else a stop at
+    ``emergency_decel``.
+    """
+    state = ctx.state
+    lane = state.road.network.get_lane(state.ego_lane_index)
+    checked = replace(ctx, rss=None)
+    if previous is not None and previous.shape[0] > 1:
+        rest = _rest_of(previous, elapsed, state, cfg)
+        s0 = float(lane_local(lane, state.ego[None, :2])[0][0])
+        s_end = float(lane_local(lane, rest[-1:, 1:3])[0][0])
+        if (_stays_in_lane(rest, lane) and s0 - s_end <= _room_behind(ctx, cfg, lane)
+                and not _plan_collides(checked, cfg, rest)):
+            return rest
+    escape = reverse_escape(ctx, cfg)
+    if escape is not None:
+        return escape
+    v0 = float(state.ego[3])
+    for accel in [a for a in REVERSE_ACCEL if a < cfg.emergency_decel] + [cfg.emergency_decel]:
+        plan = reverse_plan(state, accel=accel, back_m=0.0, max_speed=max(-v0, 0.0), horizon_s=cfg.horizon_s,
+                            dt=cfg.dt)
+        if not _plan_collides(checked, cfg, plan):
+            return plan
+    return plan
+
+
+def _rest_of(plan: FloatArray, elapsed: float, state: WorldState, cfg: PlannerConfig) -> FloatArray:
+    """Return ``plan`` from ``elapsed`` [s] on, re-timed from 0 and from the ego state, at least the horizon long.
+
+    ``plan`` is a :func:`reverse_plan`, which ends standing: past its end the rest stands.
+    """
+    n = max(int(math.ceil(max(cfg.horizon_s, float(plan[-1, 0]) - elapsed) / cfg.dt - 1e-9)) + 1, 2)
+    t = np.arange(n) * cfg.dt
+    rest = np.column_stack([t, *(np.interp(t + elapsed, plan[:, 0], plan[:, c]) for c in range(1, 5))])
+    rest[0, 1:] = state.ego
+    return rest
 
 
 class PrimitivePlanner:
@@ -921,6 +1099,12 @@ class PrimitivePlanner:
         t_max = cfg.horizon_s + max(float(g[-1]) for g in self._dur_grid) + cfg.dt
         ctx = build_context(state, cfg, t_max)
         self._rss = ctx.rss
+        if float(state.ego[3]) < -REVERSING_MPS:  # backing away (reverse_escape): go on while that stays clear
+            backing = keep_backing(ctx, cfg, self._last_plan, state.time - self._last_time)
+            self.info = PlanInfo(emergency=True, reverse=True)
+            self._last_plan = backing
+            self._last_time = state.time
+            return backing
         yd0 = self._initial_rates(state)
         info = PlanInfo()
         traj = self._search(ctx, yd0, info)
@@ -942,9 +1126,10 @@ class PrimitivePlanner:
             traj = self._search(ctx, yd0, info)
             traj = self._junction_go(ctx, traj, info)
             traj, info = self._fallbacks(ctx, traj, yd0, info)
-        if traj is None:  # nothing passes the checks: emergency braking in lane
+        if traj is None:  # nothing passes the checks: emergency braking in lane (or backing away)
             info.emergency = True
             traj = emergency_plan(ctx, cfg)
+            info.reverse = bool(np.any(traj[:, 4] < 0.0))
         self.info = info
         self._last_plan = traj
         self._last_time = state.time

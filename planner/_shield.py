@@ -11,7 +11,9 @@ able to stop, so it is extended to the planner's horizon by an ``emergency_decel
 heading (the same test the search applies to a plan it cannot verify to the horizon). A trajectory that fails
 is replaced by the gentlest in-lane braking plan (``comfort_decel`` .. ``emergency_decel``) that passes, else
 by the planner's own emergency braking (:func:`planner._search.emergency_plan`: ``emergency_decel``, or the
-vehicle's limit ``max_brake`` where only that avoids a predicted box overlap). Braking in lane is
+vehicle's limit ``max_brake`` where only that avoids a predicted box overlap), never backing away
+(``max_reverse_speed`` is 0 here: the agent's next primitive starts from the ego's speed, which must not be
+negative). Braking in lane is
 always allowed by RSS (the followers keep their own distance), so the replacement is the responsible action
 even where it cannot be verified.
 
@@ -22,7 +24,7 @@ comfort. It sees only what the prediction sees (see :func:`planner.predict_idm`)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -101,4 +103,5 @@ class SafetyShield:
         brake = braking_plan(ctx, cfg)
         if brake is not None:
             return ShieldDecision(plan=brake, intervened=True)
-        return ShieldDecision(plan=emergency_plan(ctx, cfg), intervened=True, emergency=True)
+        return ShieldDecision(plan=emergency_plan(ctx, replace(cfg, max_reverse_speed=0.0)), intervened=True,
+                              emergency=True)

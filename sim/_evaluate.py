@@ -67,6 +67,7 @@ FloatArray = NDArray[np.float64]
 TIMING_KEYS: tuple[str, ...] = ("plan_ms_p50", "plan_ms_p99", "plan_cpu_ms_p50", "plan_cpu_ms_p99")
 RESAMPLE_DT = 0.1  # [s] common step of ego and human time series
 _SG_WINDOW = 11  # samples (1.1 s at 0.1 s)
+BACKING_MPS = 0.05  # [m/s] an ego slower than minus this is backing: a road user it meets behind is its doing
 TTC_CAP = 100.0  # [s]
 
 
@@ -238,7 +239,8 @@ def _crash_report(driver: Any, crashed_before: set[int] | None = None) -> dict[s
 
     Rule: the partner is the crashed road user nearest to the ego. The collision is *other-caused* when the
     partner drives within 60° of the ego's heading and its centre is behind the ego's centre in the ego's
-    frame (it ran into the ego from behind), or when the partner had already crashed with another road user at
+    frame (it ran into the ego from behind, while the ego was not backing: a backing ego that meets a road user
+    behind it caused that), or when the partner had already crashed with another road user at
     the previous decision (``crashed_before``: the ego ran into the wreck of a collision between others, which
     stops far harder than any vehicle brakes), and *ego-caused* otherwise (the ego ran into a road user ahead,
     cut into one, or met crossing traffic), a conservative rule: side and junction collisions count against
@@ -260,7 +262,7 @@ def _crash_report(driver: Any, crashed_before: set[int] | None = None) -> dict[s
     dx, dy = float(o.position[0]) - x, float(o.position[1]) - y
     lon, lat = dx * c + dy * s, -dx * s + dy * c
     rel = float(wrap_angle(float(o.heading) - th))
-    behind = lon < 0.0 and abs(rel) < math.pi / 3
+    behind = lon < 0.0 and abs(rel) < math.pi / 3 and v >= -BACKING_MPS
     wreck = crashed_before is not None and id(o) in crashed_before
     return {"ego_caused": not (behind or wreck), "partner_crashed_before": wreck,
             "partner": type(o).__name__, "lon_m": lon, "lat_m": lat,

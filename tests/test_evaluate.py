@@ -157,3 +157,22 @@ def test_cli_evaluate_configs(tmp_path, capsys):
         assert main(["evaluate", "--env", "merge-v0", "--policy", "idm", "--episodes", "1", *bad]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and bad[0] in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(("ego_speed", "partner_heading", "ego_caused"),
+                         [(3.0, 0.0, False), (0.0, 0.2, False), (-1.5, 0.0, True), (3.0, 2.0, True)])
+def test_the_crash_rule_blames_a_backing_ego_for_what_it_meets_behind(ego_speed, partner_heading, ego_caused):
+    """The collision rule: a road user that runs into the ego from behind (its centre behind the ego's, heading within
+    60° of the ego's) is *other*, unless the ego was backing into it (``planner._search.reverse_escape``); one that
+    comes from the side counts against the ego."""
+    from types import SimpleNamespace
+
+    from sim._evaluate import _crash_report
+
+    ego = SimpleNamespace(state=lambda: np.array([0.0, 0.0, 0.0, ego_speed]), lane_index=("a", "b", 0))
+    partner = SimpleNamespace(position=np.array([-5.5, 0.3]), heading=partner_heading, crashed=True, speed=4.0,
+                              lane_index=("a", "b", 0))
+    driver = SimpleNamespace(ego=ego, road=SimpleNamespace(vehicles=[ego, partner], objects=[]), time=3.0)
+    report = _crash_report(driver)
+    assert report["ego_caused"] is ego_caused
+    assert report["lon_m"] == pytest.approx(-5.5) and report["ego_speed_mps"] == pytest.approx(ego_speed)

@@ -919,13 +919,30 @@ def test_intersection_seed_5148_at_spawn_08_has_no_collision_at_the_fork():
     assert not metrics["offroad"]
 
 
-@pytest.mark.parametrize("seed", [192, 13026])
+@pytest.mark.parametrize(("seed", "env_config"), [(192, None), (554, None), (16080, {"spawn_probability": 0.9})])
+def test_the_ego_backs_away_from_a_wreck_sliding_at_it(seed, env_config):
+    """The wreck kind that backing away avoids (mplib 0.6.21, ``planner._search.reverse_escape``): two other cars
+    crash on the road out beside the ego's entry lane, and a wreck slides on towards the ego standing at its line
+    (192, found in mplib 0.6.1; 554, mplib 0.6.2; 16080, unseen, mplib 0.6.20). The crash comes 1.5-3.7 s before the
+    wreck would reach the ego, so the ego sees it and backs away in its lane; until mplib 0.6.20 the wreck hit it
+    standing in all three. It still does not arrive: the wrecks block the junction."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("intersection-v0", "primitives", bundled_library(), env_config=env_config).run(seed).metrics
+    assert not metrics["crashed"], metrics["crash"]
+    assert not metrics["offroad"]
+    assert metrics["acc_max"] <= PlannerConfig().emergency_decel + 1e-6
+
+
+@pytest.mark.parametrize("seed", [13026])
 def test_intersection_wreck_sliding_into_the_waiting_ego_stays_the_open_kind(seed):
     """The open kind of collision (README, Open kinds of collision): a right-turner from the west and a straight-on
     car from the north collide on the road out beside the ego's entry lane, and the turner's wreck slides on into
-    the ego standing at its line (seed 192, found in mplib 0.6.1; 13026, unseen, found in mplib 0.6.18). Until it is
-    fixed the episode may end so, and is marked as the known failure; it fails if the ego collides any other way:
-    moving, or with a road user that had not crashed before."""
+    the ego standing at its line (13026, unseen, found in mplib 0.6.18). The crash comes 0.6 s before the wreck hits
+    the ego, too late to back away from it once seen. Until it is fixed the episode may end so, and is marked as the
+    known failure; it fails if the ego collides any other way: moving, or with a road user that had not crashed
+    before."""
     from mplib import bundled_library
     from sim import EpisodeRunner
 

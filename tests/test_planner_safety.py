@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import warnings
 
 import gymnasium as gym
@@ -272,6 +273,120 @@ def test_a_crashed_car_is_predicted_to_slide_straight_on_as_highway_env_moves_it
     np.testing.assert_allclose(pred.xy[i, -1], car.position, atol=0.5)
     lat = (pred.xy[i] - start) @ np.array([-direction[1], direction[0]])
     np.testing.assert_allclose(lat, 0.0, atol=1e-9)
+    env.close()
+
+
+def _wreck_before_the_waiting_ego(follower_gap_m: float | None = None, follower_speed: float = 0.0):
+    """intersection-v0: the ego stands 3 m short of its entry lane's end, and a wreck slides at it head-on at 6 m/s
+    from 9 m ahead (centre to centre), as the wrecks of the open kind did (seeds 192, 554, 16080). Optionally an IDM
+    car follows in the ego's lane, ``follower_gap_m`` behind it (bumper to bumper), at ``follower_speed``."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make("intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    lane = road.network.get_lane(("o0", "ir0", 0))
+    ego = env.unwrapped.vehicle
+    s_ego = lane.length - 3.0
+    ego.position, ego.heading, ego.speed = lane.position(s_ego, 0.0), float(lane.heading_at(s_ego)), 0.0
+    ego.lane_index, ego.lane = ("o0", "ir0", 0), lane
+    wreck = IDMVehicle(road, lane.position(s_ego + 9.0, 0.0), ego.heading + math.pi, 6.0)
+    wreck.crashed = True
+    road.vehicles = [ego, wreck]
+    if follower_gap_m is not None:
+        s_f = s_ego - follower_gap_m - ego.LENGTH
+        follower = IDMVehicle(road, lane.position(s_f, 0.0), ego.heading, follower_speed, target_speed=follower_speed,
+                              route=[("o0", "ir0", 0)])
+        follower.enable_lane_change = False
+        road.vehicles.append(follower)
+    return env, road, ego
+
+
+def _plan_meets(env, road, ego, plan: np.ndarray, seconds: float = 4.0) -> list[bool]:
+    """highway-env's own simulation (15 Hz) of the road users, the ego moved along ``plan`` (position, heading and
+    speed, which the IDM cars read); per road user, whether its box ever overlaps the ego's."""
+    from planner._collision import boxes_overlap
+
+    others = [v for v in road.vehicles if v is not ego]
+    freq = int(env.unwrapped.config["simulation_frequency"])
+    met = [False] * len(others)
+    for f in range(1, int(round(seconds * freq)) + 1):
+        for v in others:
+            v.act()
+        for v in others:
+            v.step(1.0 / freq)
+        t = f / freq
+        x, y, heading, speed = (float(np.interp(t, plan[:, 0], plan[:, c])) for c in range(1, 5))
+        ego.position, ego.heading, ego.speed = np.array([x, y]), heading, speed
+        for k, v in enumerate(others):
+            met[k] |= bool(boxes_overlap(ego.position, ego.heading, np.array([ego.LENGTH, ego.WIDTH]) / 2, v.position,
+                                         v.heading, np.array([v.LENGTH, v.WIDTH]) / 2))
+    return met
+
+
+@pytest.mark.parametrize(("v0", "back_m", "accel"),
+                         [(0.0, 2.0, 2.0), (0.0, 8.0, 4.0), (1.5, 1.0, 6.0), (-2.0, 0.0, 4.0), (-1.0, 3.0, 2.0)])
+def test_a_reverse_plan_backs_by_its_distance_and_stands(v0, back_m, accel):
+    """``reverse_plan``: from rolling forward, standing or backing, it ends standing ``back_m`` behind where its speed
+    turns negative (at once, for ``back_m`` 0 while backing), straight along the heading, within ``accel`` and the
+    top reversing speed, and continuous in speed."""
+    from planner._search import reverse_plan
+
+    heading = 0.7
+    state = types.SimpleNamespace(ego=np.array([10.0, 2.0, heading, v0]))  # reverse_plan reads the ego state only
+    dt = 0.1
+    plan = reverse_plan(state, accel=accel, back_m=back_m, max_speed=2.5, horizon_s=12.0, dt=dt)
+    np.testing.assert_allclose(plan[0, 1:], [10.0, 2.0, heading, v0])
+    assert plan[-1, 4] == 0.0 and float(plan[:, 4].min()) >= -2.5
+    assert np.all(np.abs(np.diff(plan[:, 4])) <= accel * dt + 1e-9)
+    along = (plan[:, 1:3] - plan[0, 1:3]) @ np.array([math.cos(heading), math.sin(heading)])
+    np.testing.assert_allclose(np.hypot(*(plan[:, 1:3] - plan[0, 1:3]).T), np.abs(along), atol=1e-9)  # on the line
+    np.testing.assert_allclose(plan[:, 3], heading)
+    forward = max(v0, 0.0) ** 2 / (2.0 * accel)  # [m] rolled on before backing
+    stop_back = max(-v0, 0.0) ** 2 / (2.0 * accel)  # [m] backing already: the shortest stop
+    assert float(along[-1]) == pytest.approx(forward - max(back_m, stop_back), abs=0.02)
+
+
+def test_the_ego_backs_away_from_a_wreck_that_would_hit_it_standing(library):
+    """The open wreck kind (intersection-v0 seeds 192, 554, 16080 at spawn_probability 0.9): the slide of a wreck
+    meets every stop, the standing one included. The emergency plan backs the ego away in its lane
+    (``planner._search.reverse_escape``), and in highway-env's own simulation the wreck then misses it, where it
+    hits the ego standing; with ``max_reverse_speed`` 0 the ego stands, as before."""
+    from planner._search import REVERSE_BACK_M
+
+    env, road, ego = _wreck_before_the_waiting_ego()
+    state = WorldState.from_env(env)
+    planner = PrimitivePlanner(library, PlannerConfig.for_env("intersection-v0"))
+    plan = planner.plan(state)
+    assert planner.info.emergency and planner.info.reverse
+    assert float(plan[:, 4].min()) == pytest.approx(-PlannerConfig().max_reverse_speed)
+    back = float(np.hypot(*(plan[-1, 1:3] - plan[0, 1:3])))
+    assert back == pytest.approx(max(REVERSE_BACK_M)) and plan[-1, 4] == 0.0  # the farthest, to a stand (4.2 s)
+    np.testing.assert_allclose(plan[:, 3], ego.heading)  # straight back, along its heading
+    assert np.all(np.abs(np.diff(plan[:, 4])) <= 2.0 * 0.1 + 1e-9)  # at the gentlest acceleration, 2 m/s^2
+    standing = PrimitivePlanner(library, PlannerConfig.for_env("intersection-v0").with_overrides(
+        {"max_reverse_speed": 0.0})).plan(state)
+    assert float(standing[:, 4].min()) >= 0.0
+    assert _plan_meets(*_wreck_before_the_waiting_ego(), standing) == [True]
+    assert _plan_meets(*_wreck_before_the_waiting_ego(), plan) == [False]
+    env.close()
+
+
+@pytest.mark.parametrize(("gap_m", "speed", "most_m"), [(10.0, 5.0, 3.0), (3.0, 0.0, 2.0), (1.0, 0.0, None)])
+def test_backing_away_leaves_a_follower_its_rss_distance(library, gap_m, speed, most_m):
+    """Backing away, the ego must leave each follower in its lane the RSS distance of a new follower (0.5 s response,
+    4 m/s² braking, 1 m at standstill): 10 m behind at 5 m/s leaves 3.4 m of room, 3 m behind standing 2 m, 1 m
+    behind none, and then the ego stands. Where it backs, highway-env's own IDM follower stops clear of it."""
+    env, road, ego = _wreck_before_the_waiting_ego(gap_m, speed)
+    state = WorldState.from_env(env)
+    planner = PrimitivePlanner(library, PlannerConfig.for_env("intersection-v0"))
+    plan = planner.plan(state)
+    back = float(np.hypot(*(plan[-1, 1:3] - plan[0, 1:3])))
+    if most_m is None:
+        assert not planner.info.reverse and float(plan[:, 4].min()) >= 0.0
+    else:
+        assert planner.info.reverse and back == pytest.approx(most_m)
+        assert _plan_meets(env, road, ego, plan) == [False, False]
     env.close()
 
 
