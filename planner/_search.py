@@ -891,7 +891,8 @@ def reverse_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     ``spawn_probability`` 0.9): highway-env's crashed vehicles brake to a stop within ``v · 1 s``, so a few metres
     backwards clear them where standing cannot. The farthest clear distance is taken, not the shortest, because a
     wreck's slide is the least certain part of the prediction: a pile of wrecks pushes on (intersection-v0 seed 554:
-    backing 0.6 m, the shortest that cleared the prediction, left the ego in the pile's way).
+    backing 0.6 m, the shortest that cleared the prediction, left the ego in the pile's way). It also takes an ego
+    stopped inside a junction out of a crossing car's path (intersection-v0 seed 16305 with ``duration`` 20, unseen).
 
     Each plan (:func:`reverse_plan`, back distances :data:`REVERSE_BACK_M`, accelerations :data:`REVERSE_ACCEL` up to
     ``emergency_decel``, the gentlest that passes) must stay in the ego's lane and clear every predicted box. The
