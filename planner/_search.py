@@ -825,7 +825,7 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
 
 #: [m/s] an ego slower than minus this is backing away (:meth:`PrimitivePlanner.plan` then only stops or backs on)
 REVERSING_MPS = 1e-3
-#: [m] back distances the reverse escape tries, shortest first (:func:`reverse_escape`)
+#: [m] back distances the reverse escape tries, the farthest first (:func:`reverse_escape`)
 REVERSE_BACK_M = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 #: the reverse escape's box margins (``margin_long``, ``margin_lat``, ``margin_growth``) as shares of the search's,
 #: tried in turn: where standing is predicted to be hit, a way back that keeps less margin beats none
@@ -1101,11 +1101,18 @@ class PrimitivePlanner:
         ctx = build_context(state, cfg, t_max)
         self._rss = ctx.rss
         if float(state.ego[3]) < -REVERSING_MPS:  # backing away (reverse_escape): go on while that stays clear
-            backing = keep_backing(ctx, cfg, self._last_plan, state.time - self._last_time)
-            self.info = PlanInfo(emergency=True, reverse=True)
-            self._last_plan = backing
-            self._last_time = state.time
-            return backing
+            traj = keep_backing(ctx, cfg, self._last_plan, state.time - self._last_time)
+            info = PlanInfo(emergency=True, reverse=True)
+        else:
+            traj, info = self._decide(state, ctx, t_max)
+        self.info = info
+        self._last_plan = traj
+        self._last_time = state.time
+        return traj
+
+    def _decide(self, state: WorldState, ctx: SearchContext, t_max: float) -> tuple[FloatArray, PlanInfo]:
+        """Plan a decision while not backing: search, junction go, fallbacks, else the emergency plan."""
+        cfg = self.config
         yd0 = self._initial_rates(state)
         info = PlanInfo()
         traj = self._search(ctx, yd0, info)
@@ -1131,10 +1138,7 @@ class PrimitivePlanner:
             info.emergency = True
             traj = emergency_plan(ctx, cfg)
             info.reverse = bool(np.any(traj[:, 4] < 0.0))
-        self.info = info
-        self._last_plan = traj
-        self._last_time = state.time
-        return traj
+        return traj, info
 
     # -- internals ------------------------------------------------------------------------------
     def _fallbacks(self, ctx: SearchContext, traj: FloatArray | None, yd0: FloatArray, info: PlanInfo

@@ -923,7 +923,7 @@ def test_intersection_seed_5148_at_spawn_08_has_no_collision_at_the_fork():
 def test_the_ego_backs_away_from_a_wreck_sliding_at_it(seed, env_config):
     """The wreck kind that backing away avoids (mplib 0.6.21, ``planner._search.reverse_escape``): two other cars
     crash on the road out beside the ego's entry lane, and a wreck slides on towards the ego standing at its line
-    (192, found in mplib 0.6.1; 554, mplib 0.6.2; 16080, unseen, mplib 0.6.20). The crash comes 1.5-3.7 s before the
+    (192, found in mplib 0.6.1; 554, mplib 0.6.2; 16080, unseen, mplib 0.6.20). The crash comes 1.3-3.7 s before the
     wreck would reach the ego, so the ego sees it and backs away in its lane; until mplib 0.6.20 the wreck hit it
     standing in all three. It still does not arrive: the wrecks block the junction."""
     from mplib import bundled_library
