@@ -799,8 +799,11 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     three heading goals, unseen: 2.3 m into a lane change towards a pile of wrecks, the ego stopped beside the pile,
     where a car that ran into it was pushed into the ego; braking back in its own lane stayed 4 m clear).
 
-    Where every one of these runs into a predicted box, the ego at walking pace backs away in its lane if that
-    stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at its line).
+    Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it
+    stays clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened
+    boxes close the ego's lane beside it). Where that runs into one as well, the ego at walking pace backs away in
+    its lane if that stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at
+    its line).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
@@ -813,14 +816,44 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
         fallback = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
         if not _plan_collides(boxes_only, cfg, fallback):
             return fallback
-    for lane_index in straddled_lanes(ctx.state):
+    straddled = straddled_lanes(ctx.state)
+    for lane_index in straddled:
         path = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
         for decel in decels:
             plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
             if not _plan_collides(boxes_only, cfg, plan):
                 return plan
+    swerve = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
+    if swerve is not None:
+        return swerve
     escape = reverse_escape(ctx, cfg)
     return fallback if escape is None else escape
+
+
+def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContext, decels: list[float], *,
+                 exclude: list[tuple]) -> FloatArray | None:
+    """Brake into a neighbouring lane of the ego's road that stays clear of every predicted box, if one does.
+
+    The last in-lane answer before backing: braking along the ego's lane and along any lane its body overlaps
+    runs into a predicted box at every deceleration. The plan follows the neighbour lane's centre line
+    (:func:`lane_following_plan`: the sideways move spread over ``tau_lateral * v`` of travel), at
+    ``emergency_decel``, then ``max_brake``; the side lanes in ``exclude`` were tried already. Since mplib 0.6.22
+    (exit-v0 with ``lanes_count`` 3, seeds 14715, 14918, 14919, 14931 and 16118, unseen): passing a pile of wrecks
+    in the exit lane, whose widened boxes close the ego's lane beside it, the emergency stop left the ego standing
+    beside the pile, where the next push or a follower that could not see it ran into it; braking into the free
+    lane on the other side cleared every predicted box in all five.
+    """
+    if ctx.state.ego_lane_index is None or float(ctx.state.ego[3]) <= 0.0:
+        return None
+    network = ctx.state.road.network
+    sides = [lane for lane in network.side_lanes(ctx.state.ego_lane_index) if lane not in exclude]
+    for decel in decels:
+        for lane_index in sides:
+            path = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
+            plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+            if not _plan_collides(boxes_only, cfg, plan):
+                return plan
+    return None
 
 
 #: [m/s] an ego slower than minus this is backing away (:meth:`PrimitivePlanner.plan` then only stops or backs on)

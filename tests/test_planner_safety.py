@@ -1267,6 +1267,55 @@ def test_the_emergency_stop_mid_lane_change_brakes_in_the_lane_that_stays_clear(
         free, ctx_free.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt))
 
 
+def test_the_emergency_stop_brakes_into_a_free_neighbour_lane_where_every_stop_in_lane_meets_a_box(base_state):
+    """Where braking in the ego's lane runs into a predicted box at both decelerations and its body overlaps no
+    other lane, the emergency plan brakes into a neighbouring lane that stays clear of every box
+    (``planner._search._swerve_plan``; exit-v0 with ``lanes_count`` 3, seeds 14715, 14918, 14919, 14931 and 16118,
+    unseen: the widened boxes of a pile of wrecks closed the ego's lane beside it). Here a wreck stands in lane 1
+    20 m ahead of the ego's front at 20 m/s (a stop at 9 m/s² takes 22 m), and a car drives beside the ego in
+    lane 2: the plan brakes at ``emergency_decel`` into lane 0 and stands wholly in it. With lane 0 taken as well,
+    the ego brakes in its lane at ``max_brake``, as before."""
+    from planner._search import emergency_plan, lane_following_plan, straddled_lanes
+
+    cfg = PlannerConfig()
+    wreck = dataclasses.replace(_car(125.0, 1, 0.0), crashed=True, idm=None, target_speed=None)
+    beside = _car(100.0, 2, 20.0)
+    state = _scene(base_state, (100.0, 4.0, 0.0, 20.0), [wreck, beside])
+    assert state.ego_lane_index[2] == 1 and straddled_lanes(state) == []
+    t_max = cfg.horizon_s + 3.0 + cfg.dt
+    ctx = build_context(state, cfg, t_max)
+    boxes = dataclasses.replace(ctx, rss=None)
+    for decel in (cfg.emergency_decel, cfg.max_brake):  # both in-lane stops reach the wreck
+        assert _plan_collides(boxes, cfg, lane_following_plan(state, ctx.path, decel=decel, horizon_s=cfg.horizon_s,
+                                                              dt=cfg.dt))
+    plan = emergency_plan(ctx, cfg)
+    np.testing.assert_allclose(plan[0, 1:5], state.ego, atol=1e-9)
+    assert not _plan_collides(boxes, cfg, plan)
+    assert plan[-1, 4] == 0.0 and plan[-1, 2] + 0.5 * state.ego_width < 2.0  # stopped, wholly in lane 0 (y < 2)
+    dv = np.diff(plan[:, 4])
+    np.testing.assert_allclose(dv[plan[1:, 4] > 0.0], -cfg.emergency_decel * cfg.dt, atol=1e-9)
+    assert float(np.abs(plan[:, 3]).max()) < 0.25  # a swerve of at most 14 degrees of heading
+    blocked = _scene(base_state, (100.0, 4.0, 0.0, 20.0), [wreck, beside, _car(100.0, 0, 20.0)])
+    ctx_blocked = build_context(blocked, cfg, t_max)
+    np.testing.assert_array_equal(emergency_plan(ctx_blocked, cfg), lane_following_plan(
+        blocked, ctx_blocked.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt))
+
+
+@pytest.mark.parametrize("seed", [14715, 14918, 16118])
+def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed):
+    """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.19 and 0.6.21; the open pile kind until mplib 0.6.22): cars
+    queueing in the exit lane ran into each other, and the ego, changing into lane 1 for the exit, met the widened
+    boxes of the pile at every plan. The emergency stop in lane 1 left it standing beside the pile, where a car
+    pushed off the pile (14918; *other*) or a follower coming off the previous road segment, which highway-env's
+    IDM does not let see it (14715, 16118), ran into it. Braking into the free lane 0 it passes."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 3}).run(seed).metrics
+    assert metrics["emergency_plans"] >= 1  # the pile still closes the ego's lane
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 def test_exit_seed_3905_four_lanes_three_goals_stops_clear_of_the_wreck_pile():
     """exit-v0 with ``lanes_count`` 4, seed 3905 (unseen), three heading goals per primitive (not the preset): 2.3 m
     into a lane change towards a pile of wrecks, a car ran into the pile and every plan failed; the emergency stop
