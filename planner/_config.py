@@ -163,7 +163,12 @@ class PlannerConfig:
         :func:`planner._prediction.widen_wreck_zone`); 8267 still collides. mplib 0.6.17 tried a second search with
         the wreck zone from each predicted touch on, where the zone over the whole horizon leaves no plan: 8267
         passes, but one goal then collides on unseen 12053, and with the retry's plan taken only where braking
-        after one replanning period still passes, three goals collide on unseen 9652; not kept.
+        after one replanning period still passes, three goals collide on unseen 9652; not kept. With mplib 0.6.22's
+        emergency plan, which may brake into a free neighbouring lane, three goals pass 8267 and the fifteen other
+        exit-v0 seeds of earlier releases' wrecks and piles, and arrive in 11 of seeds 0-49 with no collision, but
+        collide on one of 330 unseen episodes (17447 with ``lanes_count`` 3, *other*: passing at 22 m/s in the right
+        half of lane 1, 0.7 m from a slow exit queue, the ego was hit by a car pushed out of the queue 0.2 s after
+        the decision that first saw it crash), where one goal has none; so they stay an option.
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).

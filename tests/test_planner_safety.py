@@ -1316,6 +1316,21 @@ def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed)
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+def test_exit_seed_8267_three_goals_brakes_into_the_free_lane_beside_a_crash():
+    """exit-v0 with ``lanes_count`` 3, seed 8267 (unseen, mplib 0.6.15), three heading goals per primitive (an option,
+    not the preset): heading for lane 2 at 19 m/s in lane 1, the ego met a crash in lane 2 some 20 m ahead whose
+    widened boxes covered the right part of lane 1; every plan failed, the emergency stop left it standing in lane 1
+    beside the wrecks, and a follower that could not see it across the road segment's end ran into it (*other*; open
+    until mplib 0.6.22). Braking into the free lane 0 it passes."""
+    from sim import EpisodeRunner
+
+    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
+                            env_config={"lanes_count": 3}).run(8267).metrics
+    assert metrics["emergency_plans"] >= 1
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 def test_exit_seed_3905_four_lanes_three_goals_stops_clear_of_the_wreck_pile():
     """exit-v0 with ``lanes_count`` 4, seed 3905 (unseen), three heading goals per primitive (not the preset): 2.3 m
     into a lane change towards a pile of wrecks, a car ran into the pile and every plan failed; the emergency stop
