@@ -834,10 +834,12 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
                  exclude: list[tuple]) -> FloatArray | None:
     """Brake into a neighbouring lane of the ego's road that stays clear of every predicted box, if one does.
 
-    The last in-lane answer before backing: braking along the ego's lane and along any lane its body overlaps
+    The last braking answer before backing: braking along the ego's lane and along any lane its body overlaps
     runs into a predicted box at every deceleration. The plan follows the neighbour lane's centre line
     (:func:`lane_following_plan`: the sideways move spread over ``tau_lateral * v`` of travel), at
-    ``emergency_decel``, then ``max_brake``; the side lanes in ``exclude`` were tried already. Since mplib 0.6.22
+    ``emergency_decel``, then ``max_brake``, and is checked as the other emergency plans are (``boxes_only``: the
+    predicted boxes, without RSS); the side lanes in ``exclude`` were tried already. None for a standing ego, which
+    a lane-following plan does not move sideways. Since mplib 0.6.22
     (exit-v0 with ``lanes_count`` 3, seeds 14715, 14918, 14919, 14931 and 16118, unseen): passing a pile of wrecks
     in the exit lane, whose widened boxes close the ego's lane beside it, the emergency stop left the ego standing
     beside the pile, where the next push or a follower that could not see it ran into it; braking into the free
