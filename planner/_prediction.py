@@ -153,7 +153,8 @@ class Prediction:
 
 
 def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_heading: float = 0.0,
-                     ego_half: FloatArray | None = None, dt_sim: float = DT_SIM) -> Prediction:
+                     ego_half: FloatArray | None = None, dt_sim: float = DT_SIM,
+                     margin: tuple[float, float] = (0.0, 0.0)) -> Prediction:
     """Widen the boxes of the road users that a wreck can push sideways into a neighbouring lane.
 
     highway-env separates two overlapping boxes (or boxes that will overlap over the step, at their velocities)
@@ -175,7 +176,11 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     the ego's lane closed the rest of it, and the ego's emergency stop, centring in its lane, turned into it
     (exit-v0 seed 3950 of the batch of seed 3933). Nor is a road user widened whose wider box would already
     overlap the ego's at the decision (seed 3910 of the batch of seed 3926): every plan, braking in lane included,
-    would then fail against it, and the ego would stop dead in a moving lane beside a pile-up.
+    would then fail against it, and the ego would stop dead in a moving lane beside a pile-up. That overlap is
+    judged with the collision check's margins (``margin``), as the check will judge it: judged without them, a car
+    in the next lane 4 m behind the ego's centre, its wider box 0.02 m from the ego's side, was widened, every plan
+    met it at the decision's own sample, and the emergency stop left the ego beside a pile (exit-v0 seed 17886
+    with ``lanes_count`` 3, unseen, mplib 0.6.22).
 
     The overlap along the direction of travel includes the closing over one simulation frame
     (``utils.are_polygons_intersecting`` with the displacements ``velocity * dt``). So a push is across
@@ -204,6 +209,10 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     pred : Prediction
     ego_xy, ego_heading, ego_half : optional
         The ego's centre [m], heading [rad] and half-length and half-width [m] at the decision.
+    dt_sim : float
+        highway-env's simulation step [s].
+    margin : (float, float)
+        The collision check's inflation of a road user's box at the decision, along and across it [m].
 
     Returns
     -------
@@ -248,7 +257,7 @@ def widen_wreck_zone(pred: Prediction, ego_xy: FloatArray | None = None, ego_hea
     push = pair_push.max(axis=1)
     np.maximum.at(push, j, pair_push.max(axis=0))  # the wreck that is run into moves as well
     if ego_xy is not None and ego_half is not None:
-        wide = np.column_stack([half[:, 0], half[:, 1] + push])
+        wide = np.column_stack([half[:, 0] + margin[0], half[:, 1] + push + margin[1]])
         push = np.where(boxes_overlap(pred.xy[:, 0], pred.heading[:, 0], wide, np.asarray(ego_xy, dtype=np.float64),
                                       np.array(ego_heading, dtype=np.float64), np.asarray(ego_half, dtype=np.float64)),
                         0.0, push)

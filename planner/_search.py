@@ -294,7 +294,8 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float, immine
                                        due_s=config.replan_period_s if imminent_lane_changes else None,
                                        ahead=imminent_lane_changes)
     prediction = widen_wreck_zone(prediction, state.ego[:2], float(state.ego[2]),
-                                  np.array([state.ego_length, state.ego_width]) / 2.0, dt_sim=state.dt_sim)
+                                  np.array([state.ego_length, state.ego_width]) / 2.0, dt_sim=state.dt_sim,
+                                  margin=(config.margin_long, config.margin_lat))
     exempt = np.zeros(prediction.n, dtype=bool)
     branching = np.zeros(prediction.n, dtype=bool)
     ego_lane = state.road.network.get_lane(state.ego_lane_index)
