@@ -986,7 +986,8 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     closes only 0.67 m per frame and the push is along the lane; and so it is for two wrecks in line, one sliding
     into the other at 5 m/s (exit-v0 seed 8263), unless the wreck in front touches a third: then the overlap grows
     towards two frames' closing, and the pair is widened (seed 12053); so it is if a car not yet crashed runs into the
-    back of the sliding one. A road user whose wider box would already overlap the ego's keeps its own."""
+    back of the sliding one. A road user whose wider box would already overlap the ego's keeps its own, the overlap
+    judged with the collision check's margins where they are given."""
     from planner._prediction import Prediction, widen_wreck_zone
 
     times = np.arange(0.0, 2.05, 0.1)
@@ -1044,6 +1045,13 @@ def test_wreck_zone_widens_a_car_running_into_a_wreck_and_the_wreck():
     # an ego 3 m beside the striker: its wider box would already overlap the ego's, so it keeps its own (seed 3910)
     near_ego = widen_wreck_zone(pred, np.array([10.0, 3.0]), 0.0, np.array([2.5, 1.0]), dt_sim=0.2)
     np.testing.assert_allclose(near_ego.width, [2.0, 6.0, 2.0, 2.0])
+    # 4.1 m beside it, its wider box 0.1 m from the ego's side: widened, unless the overlap is judged with the
+    # collision check's margins (1.0 m along, 0.3 m across), as build_context does (seed 17886: every plan met it at
+    # the decision's own sample)
+    side = (np.array([10.0, 4.1]), 0.0, np.array([2.5, 1.0]))
+    np.testing.assert_allclose(widen_wreck_zone(pred, *side, dt_sim=0.2).width, [6.0, 6.0, 2.0, 2.0])
+    np.testing.assert_allclose(widen_wreck_zone(pred, *side, dt_sim=0.2, margin=(1.0, 0.3)).width,
+                               [2.0, 6.0, 2.0, 2.0])
 
 
 def test_exit_seed_8263_passes_two_wrecks_in_line_in_the_next_lane():
@@ -1301,13 +1309,16 @@ def test_the_emergency_stop_brakes_into_a_free_neighbour_lane_where_every_stop_i
         blocked, ctx_blocked.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt))
 
 
-@pytest.mark.parametrize("seed", [14715, 14918, 16118])
+@pytest.mark.parametrize("seed", [14715, 14918, 16118, 17886])
 def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed):
     """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.19 and 0.6.21; the open pile kind until mplib 0.6.22): cars
     queueing in the exit lane ran into each other, and the ego, changing into lane 1 for the exit, met the widened
     boxes of the pile at every plan. The emergency stop in lane 1 left it standing beside the pile, where a car
     pushed off the pile (14918; *other*) or a follower coming off the previous road segment, which highway-env's
-    IDM does not let see it (14715, 16118), ran into it. Braking into the free lane 0 it passes."""
+    IDM does not let see it (14715, 16118), ran into it. Braking into the free lane 0 it passes. In 17886 (unseen,
+    mplib 0.6.22) that swerve too met a car in the next lane whose wider box, 0.02 m from the ego's side at the
+    decision, was within the collision check's margin; that overlap is now judged with the margins, so the car
+    keeps its own box (``widen_wreck_zone``)."""
     from sim import EpisodeRunner
 
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
