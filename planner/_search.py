@@ -818,17 +818,30 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
         if not _plan_collides(boxes_only, cfg, fallback):
             return fallback
     straddled = straddled_lanes(ctx.state)
-    for lane_index in straddled:
-        path = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
-        for decel in decels:
-            plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-            if not _plan_collides(boxes_only, cfg, plan):
-                return plan
-    swerve = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
-    if swerve is not None:
-        return swerve
+    plan = _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for lane in straddled for decel in decels])
+    if plan is None:
+        plan = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
+    if plan is not None:
+        return plan
     escape = reverse_escape(ctx, cfg)
     return fallback if escape is None else escape
+
+
+def _first_clear_braking(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext,
+                         candidates: list[tuple[tuple, float]]) -> FloatArray | None:
+    """Return the first of ``candidates`` (lane index, deceleration) whose braking along that lane clears ``checked``.
+
+    Each plan follows the lane's centre line (:func:`lane_following_plan`) from the ego state; each lane's path is
+    built once, however many decelerations are tried on it.
+    """
+    paths: dict[tuple, ReferencePath] = {}
+    for lane_index, decel in candidates:
+        if lane_index not in paths:
+            paths[lane_index] = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
+        plan = lane_following_plan(ctx.state, paths[lane_index], decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+        if not _plan_collides(checked, cfg, plan):
+            return plan
+    return None
 
 
 def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContext, decels: list[float], *,
@@ -848,15 +861,8 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
     """
     if ctx.state.ego_lane_index is None or float(ctx.state.ego[3]) <= 0.0:
         return None
-    network = ctx.state.road.network
-    sides = [lane for lane in network.side_lanes(ctx.state.ego_lane_index) if lane not in exclude]
-    for decel in decels:
-        for lane_index in sides:
-            path = lane_path(ctx.state, cfg, lane_index, ctx.state.route, ctx.reach)
-            plan = lane_following_plan(ctx.state, path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-            if not _plan_collides(boxes_only, cfg, plan):
-                return plan
-    return None
+    sides = [lane for lane in ctx.state.road.network.side_lanes(ctx.state.ego_lane_index) if lane not in exclude]
+    return _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for decel in decels for lane in sides])
 
 
 #: [m/s] an ego slower than minus this is backing away (:meth:`PrimitivePlanner.plan` then only stops or backs on)

@@ -1245,6 +1245,19 @@ def test_a_lane_change_that_no_plan_clears_does_not_force_an_emergency_stop():
     assert not metrics["crashed"] and metrics["emergency_plans"] == 0 and metrics["acc_max"] <= 6.0 + 1e-6
 
 
+def _where_both_in_lane_stops_collide(state: WorldState, cfg: PlannerConfig, t_max: float):
+    """The context of ``state`` and its box-only check, asserting that braking along the nearest lane at
+    ``emergency_decel`` and at ``max_brake`` both run into a predicted box (the emergency plan's first two tries)."""
+    from planner._search import lane_following_plan
+
+    ctx = build_context(state, cfg, t_max)
+    boxes = dataclasses.replace(ctx, rss=None)
+    for decel in (cfg.emergency_decel, cfg.max_brake):
+        assert _plan_collides(boxes, cfg, lane_following_plan(state, ctx.path, decel=decel, horizon_s=cfg.horizon_s,
+                                                              dt=cfg.dt))
+    return ctx, boxes
+
+
 def test_the_emergency_stop_mid_lane_change_brakes_in_the_lane_that_stays_clear(base_state):
     """Mid lane change the ego's body overlaps two lanes. Where braking along the nearest lane runs into a predicted
     box at both decelerations (here a wreck standing in it), the emergency plan brakes along the other lane, the
@@ -1259,11 +1272,7 @@ def test_the_emergency_stop_mid_lane_change_brakes_in_the_lane_that_stays_clear(
     assert mid.ego_lane_index[2] == 2 and straddled_lanes(mid) == [("0", "1", 1)]
     assert straddled_lanes(_scene(base_state, (100.0, 8.0, 0.0, 15.0), [wreck])) == []
     t_max = cfg.horizon_s + 3.0 + cfg.dt
-    ctx = build_context(mid, cfg, t_max)
-    boxes = dataclasses.replace(ctx, rss=None)
-    for decel in (cfg.emergency_decel, cfg.max_brake):  # both in-lane stops reach the wreck
-        assert _plan_collides(boxes, cfg, lane_following_plan(mid, ctx.path, decel=decel, horizon_s=cfg.horizon_s,
-                                                              dt=cfg.dt))
+    ctx, boxes = _where_both_in_lane_stops_collide(mid, cfg, t_max)
     plan = emergency_plan(ctx, cfg)
     assert plan[-1, 4] == 0.0 and plan[-1, 2] < 6.0 - 0.5 * mid.ego_width  # stopped, wholly back in lane 1
     assert not _plan_collides(boxes, cfg, plan)
@@ -1291,11 +1300,7 @@ def test_the_emergency_stop_brakes_into_a_free_neighbour_lane_where_every_stop_i
     state = _scene(base_state, (100.0, 4.0, 0.0, 20.0), [wreck, beside])
     assert state.ego_lane_index[2] == 1 and straddled_lanes(state) == []
     t_max = cfg.horizon_s + 3.0 + cfg.dt
-    ctx = build_context(state, cfg, t_max)
-    boxes = dataclasses.replace(ctx, rss=None)
-    for decel in (cfg.emergency_decel, cfg.max_brake):  # both in-lane stops reach the wreck
-        assert _plan_collides(boxes, cfg, lane_following_plan(state, ctx.path, decel=decel, horizon_s=cfg.horizon_s,
-                                                              dt=cfg.dt))
+    ctx, boxes = _where_both_in_lane_stops_collide(state, cfg, t_max)
     plan = emergency_plan(ctx, cfg)
     np.testing.assert_allclose(plan[0, 1:5], state.ego, atol=1e-9)
     assert not _plan_collides(boxes, cfg, plan)
