@@ -656,6 +656,9 @@ class PlanInfo:
         The go profile along the ego's own lane (``SearchContext.way_out``) replaced the search plan.
     reverse : bool
         The ego backs away from a predicted impact that no stop avoids, or stops backing (:func:`reverse_escape`).
+    creep : bool
+        The ego creeps into a neighbouring lane out of a predicted impact that no stop avoids, or goes on with that
+        creep (:func:`_creep_plan`).
     sequence : list of (primitive index, Δθ, Δv, T)
         The primitives of the returned plan.
     """
@@ -669,6 +672,7 @@ class PlanInfo:
     braking: bool = False
     way_out: bool = False
     reverse: bool = False
+    creep: bool = False
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
@@ -802,29 +806,44 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
 
     Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it
     stays clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened
-    boxes close the ego's lane beside it). Where that runs into one as well, the ego at walking pace backs away in
-    its lane if that stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at
-    its line).
+    boxes close the ego's lane beside it), and an ego too slow for braking to leave its lane rolls into one and
+    stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it forms). Where that runs into
+    one as well, the ego at walking pace backs away in its lane if that stays clear (:func:`reverse_escape`; since
+    mplib 0.6.21: a wreck sliding at an ego standing at its line).
+    """
+    return emergency_manoeuvre(ctx, cfg)[0]
+
+
+def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatArray, str]:
+    """Return :func:`emergency_plan`'s plan and which of its answers it is.
+
+    The kind is ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"``, ``"creep"``,
+    ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a box: nothing cleared them).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
     if not _plan_collides(boxes_only, cfg, soft):
-        return soft
+        return soft, "stop"
     decels = [cfg.emergency_decel]
     fallback = soft
     if cfg.max_brake > cfg.emergency_decel:
         decels.append(cfg.max_brake)
         fallback = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
         if not _plan_collides(boxes_only, cfg, fallback):
-            return fallback
+            return fallback, "stop"
     straddled = straddled_lanes(ctx.state)
     plan = _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for lane in straddled for decel in decels])
-    if plan is None:
-        plan = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
     if plan is not None:
-        return plan
+        return plan, "straddled"
+    plan = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
+    if plan is not None:
+        return plan, "swerve"
+    if ctx.state.ego_lane_index is not None:
+        plan = _creep_plan(ctx, cfg, boxes_only, list(ctx.state.road.network.side_lanes(ctx.state.ego_lane_index)))
+        if plan is not None:
+            return plan, "creep"
     escape = reverse_escape(ctx, cfg)
-    return fallback if escape is None else escape
+    return (fallback, "fallback") if escape is None else (escape, "reverse")
 
 
 def _first_clear_braking(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext,
@@ -853,7 +872,7 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
     (:func:`lane_following_plan`: the sideways move spread over ``tau_lateral * v`` of travel), at
     ``emergency_decel``, then ``max_brake``, and is checked as the other emergency plans are (``boxes_only``: the
     predicted boxes, without RSS); the side lanes in ``exclude`` were tried already. None for a standing ego, which
-    a lane-following plan does not move sideways. Since mplib 0.6.22
+    a lane-following plan does not move sideways (:func:`_creep_plan` may move it). Since mplib 0.6.22
     (exit-v0 with ``lanes_count`` 3, seeds 14715, 14918, 14919, 14931 and 16118, unseen): passing a pile of wrecks
     in the exit lane, whose widened boxes close the ego's lane beside it, the emergency stop left the ego standing
     beside the pile, where the next push or a follower that could not see it ran into it; braking into the free
@@ -863,6 +882,78 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
         return None
     sides = [lane for lane in ctx.state.road.network.side_lanes(ctx.state.ego_lane_index) if lane not in exclude]
     return _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for decel in decels for lane in sides])
+
+
+#: [m/s] top speed of the creep into a side lane (:func:`_creep_plan`); a faster ego holds its speed
+CREEP_MPS = 3.0
+#: [m/s] the fastest ego that creeps: braking at ``emergency_decel`` from here stops within 2.1 m, too short for the
+#: lane-following plan (:data:`CENTRING_MIN_M`) to leave the lane
+CREEP_FROM_MPS = 5.0
+#: [m/s^2] its acceleration and braking
+CREEP_ACCEL = 2.0
+#: [m] the distances along the side lane it creeps before it stands, the farthest first
+CREEP_DIST_M = (12.0, 8.0, 4.0)
+
+
+def creep_profile(v0: float, dist: float, *, top: float, accel: float, horizon_s: float, dt: float
+                  ) -> tuple[FloatArray, FloatArray]:
+    """Return the times [s] and speeds [m/s] that roll ``dist`` [m] from ``v0`` and stand, sampled every ``dt``.
+
+    The profile is exact in its phases, as :func:`reverse_plan`'s: up to ``top`` at ``accel``, on at ``top``, and
+    braking at ``accel`` to a stand at ``dist`` (triangular where ``top`` is not reached; an ego already too fast to
+    stop within ``dist`` at ``accel`` brakes at once). At least ``horizon_s`` long, longer where the stand comes later.
+    """
+    v0 = max(v0, 0.0)
+    top = max(top, v0)
+    phases: list[tuple[float, float, float]] = []  # (duration [s], start speed [m/s], acceleration [m/s^2])
+    if v0 * v0 / (2.0 * accel) >= dist:
+        phases.append((v0 / accel, v0, -accel))
+    else:
+        peak = math.sqrt(accel * dist + 0.5 * v0 * v0)
+        if peak <= top:
+            phases += [((peak - v0) / accel, v0, accel), (peak / accel, peak, -accel)]
+        else:
+            cruise = dist - (2.0 * top * top - v0 * v0) / (2.0 * accel)
+            phases += [((top - v0) / accel, v0, accel), (cruise / top, top, 0.0), (top / accel, top, -accel)]
+    t_end = sum(p[0] for p in phases)
+    t: FloatArray = np.arange(max(int(math.ceil(max(horizon_s, t_end) / dt - 1e-9)) + 1, 2), dtype=np.float64) * dt
+    v = np.zeros(t.shape[0])
+    t_start = 0.0
+    for duration, v_start, a in phases:
+        inside = (t >= t_start) & (t < t_start + duration)
+        v[inside] = v_start + a * (t[inside] - t_start)
+        t_start += duration
+    return t, np.maximum(v, 0.0, out=v)
+
+
+def _creep_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContext, sides: list[tuple]
+                ) -> FloatArray | None:
+    """Roll from (nearly) standing into a neighbouring lane, and stand in it, where that stays clear of every box.
+
+    For an ego at or below :data:`CREEP_FROM_MPS`, which braking moves too little to leave its lane: along each
+    side lane's centre line (:func:`lane_following_plan`, which moves the ego sideways as it travels), the profile
+    of :func:`creep_profile` (up to :data:`CREEP_MPS` at :data:`CREEP_ACCEL`) for each of :data:`CREEP_DIST_M`, the
+    farthest that stays clear of the predicted boxes and of the followers that cannot see the ego (``boxes_only``)
+    first, as the reverse escape takes its farthest clear distance. None where nothing passes.
+    Since mplib 0.6.23 (exit-v0 with ``lanes_count`` 3, seed 18079, unseen): stopped in lane 1 behind two wrecks,
+    the ego stood beside a pile forming in lane 2, every plan met a box for 2.6 s, and a car pushed off the pile
+    hit it; rolling into the free lane 0 cleared every predicted box and, in highway-env's simulation, the push.
+    In exit-v0 seed 19099 (``lanes_count`` 3, unseen) wrecks ahead in lanes 1 and 2 stopped the ego at 3.5 m/s in
+    lane 2 just past the end of a road segment, where a follower on the segment before could not see it and ran
+    into it; rolling 8 m into the exit lane clears it.
+    """
+    v0 = float(ctx.state.ego[3])
+    if v0 > CREEP_FROM_MPS or not sides:
+        return None
+    paths = [lane_path(ctx.state, cfg, lane, ctx.state.route, ctx.reach) for lane in sides]
+    for dist in CREEP_DIST_M:
+        profile = creep_profile(v0, dist, top=CREEP_MPS, accel=CREEP_ACCEL, horizon_s=cfg.horizon_s, dt=cfg.dt)
+        for path in paths:
+            plan = lane_following_plan(ctx.state, path, decel=0.0, horizon_s=float(profile[0][-1]), dt=cfg.dt,
+                                       profile=profile)
+            if not _plan_collides(boxes_only, cfg, plan):
+                return plan
+    return None
 
 
 #: [m/s] an ego slower than minus this is backing away (:meth:`PrimitivePlanner.plan` then only stops or backs on)
@@ -1142,9 +1233,17 @@ class PrimitivePlanner:
         t_max = cfg.horizon_s + max(float(g[-1]) for g in self._dur_grid) + cfg.dt
         ctx = build_context(state, cfg, t_max)
         self._rss = ctx.rss
+        rest = None
+        if self.info.creep and self._last_plan is not None and float(state.ego[3]) > 0.0:
+            rest = _rest_of(self._last_plan, state.time - self._last_time, state, cfg)
         if float(state.ego[3]) < -REVERSING_MPS:  # backing away (reverse_escape): go on while that stays clear
             traj = keep_backing(ctx, cfg, self._last_plan, state.time - self._last_time)
             info = PlanInfo(emergency=True, reverse=True)
+        elif rest is not None and not _plan_collides(replace(ctx, rss=None), cfg, rest):
+            # creeping into a neighbouring lane (_creep_plan): go on to its stand while that stays clear. Where the
+            # search took over halfway, it steered the ego back towards its old lane and the follower there (exit-v0
+            # seed 19099 with lanes_count 3, unseen)
+            traj, info = rest, PlanInfo(emergency=True, creep=True)
         else:
             traj, info = self._decide(state, ctx, t_max)
         self.info = info
@@ -1176,10 +1275,11 @@ class PrimitivePlanner:
             traj = self._search(ctx, yd0, info)
             traj = self._junction_go(ctx, traj, info)
             traj, info = self._fallbacks(ctx, traj, yd0, info)
-        if traj is None:  # nothing passes the checks: emergency braking in lane (or backing away)
+        if traj is None:  # nothing passes the checks: emergency braking in lane (or swerving, creeping, backing)
             info.emergency = True
-            traj = emergency_plan(ctx, cfg)
-            info.reverse = bool(np.any(traj[:, 4] < 0.0))
+            traj, kind = emergency_manoeuvre(ctx, cfg)
+            info.reverse = kind == "reverse"
+            info.creep = kind == "creep"
         return traj, info
 
     # -- internals ------------------------------------------------------------------------------

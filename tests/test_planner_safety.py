@@ -1314,6 +1314,94 @@ def test_the_emergency_stop_brakes_into_a_free_neighbour_lane_where_every_stop_i
         blocked, ctx_blocked.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt))
 
 
+def _wreck_sliding_at_the_standing_ego(blocked: bool = False):
+    """highway-fast-v0: the ego stands in lane 1 (y = 4) at x = 100, and a wreck slides at it from lane 2, 12 m
+    behind, at 10 m/s and 0.25 rad towards lane 1 (a car pushed off a pile, as in exit-v0 seed 18079). With
+    ``blocked``, cars stand in lanes 0 and 2 ahead of the ego, where it would creep."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make("highway-fast-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    ego = env.unwrapped.vehicle
+    ego.position, ego.heading, ego.speed = np.array([100.0, 4.0]), 0.0, 0.0
+    ego.lane_index, ego.lane = ("0", "1", 1), road.network.get_lane(("0", "1", 1))
+    wreck = IDMVehicle(road, np.array([88.0, 8.0]), -0.25, 10.0)
+    wreck.crashed = True
+    road.vehicles = [ego, wreck]
+    for y in (0.0, 8.0) if blocked else ():
+        parked = IDMVehicle(road, np.array([104.0, y]), 0.0, 0.0, target_speed=0.0)
+        parked.enable_lane_change = False
+        road.vehicles.append(parked)
+    return env, road, ego
+
+
+def test_a_standing_ego_creeps_into_a_free_neighbour_lane_out_of_a_sliding_wreck_s_way():
+    """Where every stop, the standing one included, meets a predicted box and braking moves the ego too little to
+    leave its lane, the emergency plan rolls it into a free neighbouring lane and stands there
+    (``planner._search._creep_plan``; exit-v0 with ``lanes_count`` 3, seed 18079, unseen: stopped behind wrecks in
+    lane 1, the ego was hit by a car pushed off a pile in lane 2). It creeps the farthest distance that clears every
+    box, within ``CREEP_MPS`` and ``CREEP_ACCEL``, and in highway-env's own simulation the wreck then misses it,
+    where it hits the ego standing. With both neighbouring lanes taken, it does not creep."""
+    from planner._search import CREEP_ACCEL, CREEP_DIST_M, CREEP_MPS, emergency_manoeuvre, emergency_plan
+
+    cfg = PlannerConfig()
+    env, _, _ = _wreck_sliding_at_the_standing_ego()
+    state = WorldState.from_env(env)
+    t_max = cfg.horizon_s + 3.0 + cfg.dt
+    ctx, boxes = _where_both_in_lane_stops_collide(state, cfg, t_max)
+    plan = emergency_plan(ctx, cfg)
+    assert emergency_manoeuvre(ctx, cfg)[1] == "creep"
+    np.testing.assert_allclose(plan[0, 1:5], state.ego, atol=1e-9)
+    assert not _plan_collides(boxes, cfg, plan)
+    assert float(plan[:, 4].max()) == pytest.approx(CREEP_MPS) and float(plan[:, 4].min()) >= 0.0
+    assert np.all(np.abs(np.diff(plan[:, 4])) <= CREEP_ACCEL * cfg.dt + 1e-9)
+    assert plan[-1, 4] == 0.0 and plan[-1, 2] + 0.5 * state.ego_width < 2.0  # standing, wholly in lane 0 (y < 2)
+    assert plan[-1, 1] - plan[0, 1] == pytest.approx(max(CREEP_DIST_M), abs=0.1)  # the farthest, along the lane
+    standing = np.column_stack([plan[:, 0], np.tile(state.ego, (plan.shape[0], 1))])
+    assert _plan_meets(*_wreck_sliding_at_the_standing_ego(), standing, 6.0) == [True]
+    assert _plan_meets(*_wreck_sliding_at_the_standing_ego(), plan, 6.0) == [False]
+    env.close()
+    env, _, _ = _wreck_sliding_at_the_standing_ego(blocked=True)
+    blocked = WorldState.from_env(env)
+    kept, kind = emergency_manoeuvre(build_context(blocked, cfg, t_max), cfg)
+    assert kind in ("reverse", "fallback") and float(np.abs(kept[:, 2] - 4.0).max()) < 1e-6  # in lane 1, no creep
+    env.close()
+
+
+@pytest.mark.parametrize(("v0", "dist"), [(0.0, 12.0), (0.0, 4.0), (1.0, 8.0), (2.5, 4.0), (3.0, 1.0)])
+def test_a_creep_profile_rolls_its_distance_and_stands(v0, dist):
+    """``creep_profile``: from ``v0`` it rolls ``dist`` (trapezoidal, or triangular where 3 m/s is not reached) and
+    stands, within 3 m/s and 2 m/s² and continuous in speed; an ego too fast to stop within ``dist`` brakes at once
+    and rolls its stopping distance."""
+    from planner._search import creep_profile
+
+    dt = 0.1
+    t, v = creep_profile(v0, dist, top=3.0, accel=2.0, horizon_s=4.0, dt=dt)
+    np.testing.assert_allclose(np.diff(t), dt)
+    assert t[-1] >= 4.0 - 1e-9 and v[0] == v0 and v[-1] == 0.0 and float(v.max()) <= 3.0 + 1e-12
+    assert np.all(np.abs(np.diff(v)) <= 2.0 * dt + 1e-9)
+    rolled = float(np.sum(0.5 * (v[1:] + v[:-1])) * dt)
+    assert rolled == pytest.approx(max(dist, v0 * v0 / 4.0), abs=0.01)
+
+
+@pytest.mark.parametrize("seed", [18079, 19099])
+def test_exit_wrecks_ahead_the_ego_creeps_into_the_free_lane(seed):
+    """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.22; *other*). 18079: two wrecks ahead in lane 1 stopped the
+    ego by in-lane braking; a pile then formed beside it in lane 2, every plan met a predicted box, and a car pushed
+    off the pile hit the ego standing. 19099: wrecks in lanes 1 and 2 stopped it at 3.5 m/s just past the end of a
+    road segment, where a follower on the segment before could not see it; every stop met that follower, and it ran
+    into the ego. Creeping into the free lane beside (lane 0; the exit lane), and going on with the creep to its
+    stand, the ego is not hit. In 19099 the search, taking over after one creep decision, steered it back into the
+    follower's lane, and a follower hit it there."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 3}).run(seed).metrics
+    assert metrics["emergency_plans"] >= 1  # the pile still closes every plan
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 @pytest.mark.parametrize("seed", [14715, 14918, 16118, 17886])
 def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed):
     """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.19 and 0.6.21; the open pile kind until mplib 0.6.22): cars
