@@ -806,10 +806,12 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
 
     Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it
     stays clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened
-    boxes close the ego's lane beside it), and an ego too slow for braking to leave its lane rolls into one and
-    stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it forms). Where that runs into
-    one as well, the ego at walking pace backs away in its lane if that stays clear (:func:`reverse_escape`; since
-    mplib 0.6.21: a wreck sliding at an ego standing at its line).
+    boxes close the ego's lane beside it). Where that runs into one as well, the ego at walking pace backs away in
+    its lane if that stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at
+    its line), and where it cannot, an ego too slow for braking to leave its lane rolls into a neighbouring lane and
+    stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it forms). Backing comes first:
+    creeping first, the ego rolled past a car backing up in a jam, whose reversing swung it into the ego
+    (highway-fast-v0 at ``vehicles_density`` 3.5, seed 19758, unseen), where backing, as before, kept clear.
     """
     return emergency_manoeuvre(ctx, cfg)[0]
 
@@ -838,12 +840,14 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = _swerve_plan(ctx, cfg, boxes_only, decels, exclude=straddled)
     if plan is not None:
         return plan, "swerve"
+    plan = reverse_escape(ctx, cfg)
+    if plan is not None:
+        return plan, "reverse"
     if ctx.state.ego_lane_index is not None:
         plan = _creep_plan(ctx, cfg, boxes_only, list(ctx.state.road.network.side_lanes(ctx.state.ego_lane_index)))
         if plan is not None:
             return plan, "creep"
-    escape = reverse_escape(ctx, cfg)
-    return (fallback, "fallback") if escape is None else (escape, "reverse")
+    return fallback, "fallback"
 
 
 def _first_clear_braking(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext,
@@ -867,7 +871,7 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
                  exclude: list[tuple]) -> FloatArray | None:
     """Brake into a neighbouring lane of the ego's road that stays clear of every predicted box, if one does.
 
-    The last braking answer before backing: braking along the ego's lane and along any lane its body overlaps
+    The last braking answer: braking along the ego's lane and along any lane its body overlaps
     runs into a predicted box at every deceleration. The plan follows the neighbour lane's centre line
     (:func:`lane_following_plan`: the sideways move spread over ``tau_lateral * v`` of travel), at
     ``emergency_decel``, then ``max_brake``, and is checked as the other emergency plans are (``boxes_only``: the
@@ -1118,7 +1122,8 @@ def keep_backing(ctx: SearchContext, cfg: PlannerConfig, previous: FloatArray | 
 def _rest_of(plan: FloatArray, elapsed: float, state: WorldState, cfg: PlannerConfig) -> FloatArray:
     """Return ``plan`` from ``elapsed`` [s] on, re-timed from 0 and from the ego state, at least the horizon long.
 
-    ``plan`` is a :func:`reverse_plan`, which ends standing: past its end the rest stands.
+    ``plan`` is a :func:`reverse_plan` or a creep (:func:`_creep_plan`), which end standing: past its end the rest
+    stands.
     """
     n = max(int(math.ceil(max(cfg.horizon_s, float(plan[-1, 0]) - elapsed) / cfg.dt - 1e-9)) + 1, 2)
     t = np.arange(n) * cfg.dt
