@@ -1402,6 +1402,19 @@ def test_exit_wrecks_ahead_the_ego_creeps_into_the_free_lane(seed):
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+def test_dense_seed_19758_backs_away_before_it_would_creep():
+    """highway-fast-v0 at ``vehicles_density`` 3.5, seed 19758 (unseen, mplib 0.6.23): in a jam every stop met a
+    predicted box at 1.7 m/s. With the creep tried before backing, the ego crept into lane 2 past the car ahead,
+    which then backed up (highway-env's IDM reverses a squeezed car, its heading swinging) and hit the ego standing
+    beside it. Backing is tried first, as mplib 0.6.22 did, and the ego is not hit."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(),
+                            env_config={"vehicles_density": 3.5}).run(19758).metrics
+    assert metrics["emergency_plans"] >= 1
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 @pytest.mark.parametrize("seed", [14715, 14918, 16118, 17886])
 def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed):
     """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.19 and 0.6.21; the open pile kind until mplib 0.6.22): cars
