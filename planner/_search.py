@@ -843,10 +843,9 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = reverse_escape(ctx, cfg)
     if plan is not None:
         return plan, "reverse"
-    if ctx.state.ego_lane_index is not None:
-        plan = _creep_plan(ctx, cfg, boxes_only, list(ctx.state.road.network.side_lanes(ctx.state.ego_lane_index)))
-        if plan is not None:
-            return plan, "creep"
+    plan = _creep_plan(ctx, cfg, boxes_only)
+    if plan is not None:
+        return plan, "creep"
     return fallback, "fallback"
 
 
@@ -899,39 +898,60 @@ CREEP_ACCEL = 2.0
 CREEP_DIST_M = (12.0, 8.0, 4.0)
 
 
+def _to_a_stand(u0: float, dist: float, top: float, accel: float) -> list[tuple[float, float, float]]:
+    """Return the constant-acceleration phases that roll ``dist`` [m] from ``u0`` ≥ 0 [m/s] and stand.
+
+    Each phase is ``(duration [s], start speed [m/s], acceleration [m/s^2])``: up to ``top`` (or ``u0`` if faster)
+    at ``accel``, on at ``top``, and braking at ``accel`` (triangular where ``top`` is not reached; where ``dist`` is
+    shorter than the stopping distance, braking at once).
+    """
+    top = max(top, u0)
+    if dist <= u0 * u0 / (2.0 * accel):
+        return [(u0 / accel, u0, -accel)]
+    peak = math.sqrt(accel * dist + 0.5 * u0 * u0)  # [m/s] of a triangular profile
+    if peak <= top:
+        return [((peak - u0) / accel, u0, accel), (peak / accel, peak, -accel)]
+    cruise = dist - (2.0 * top * top - u0 * u0) / (2.0 * accel)  # [m] at top speed
+    return [((top - u0) / accel, u0, accel), (cruise / top, top, 0.0), (top / accel, top, -accel)]
+
+
+def _sample_phases(phases: list[tuple[float, float, float]], horizon_s: float, dt: float
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Sample constant-acceleration ``phases`` every ``dt``: times [s], speeds [m/s] and travel [m] from 0.
+
+    At least ``horizon_s`` long, longer where the phases end later; after their end the speed is 0 and the travel
+    holds.
+    """
+    t_end = sum(p[0] for p in phases)  # [s] standing from here on
+    n = max(int(math.ceil(max(horizon_s, t_end) / dt - 1e-9)) + 1, 2)
+    t: FloatArray = np.arange(n, dtype=np.float64) * dt
+    v = np.zeros(n)
+    s = np.zeros(n)
+    t_start = s_start = 0.0
+    for duration, v_start, a in phases:
+        later = t >= t_start
+        tau = np.minimum(t[later] - t_start, duration)
+        s[later] = s_start + v_start * tau + 0.5 * a * tau * tau
+        inside = later & (t < t_start + duration)
+        v[inside] = v_start + a * (t[inside] - t_start)
+        s_start += v_start * duration + 0.5 * a * duration * duration
+        t_start += duration
+    return t, v, s
+
+
 def creep_profile(v0: float, dist: float, *, top: float, accel: float, horizon_s: float, dt: float
                   ) -> tuple[FloatArray, FloatArray]:
     """Return the times [s] and speeds [m/s] that roll ``dist`` [m] from ``v0`` and stand, sampled every ``dt``.
 
-    The profile is exact in its phases, as :func:`reverse_plan`'s: up to ``top`` at ``accel``, on at ``top``, and
-    braking at ``accel`` to a stand at ``dist`` (triangular where ``top`` is not reached; an ego already too fast to
-    stop within ``dist`` at ``accel`` brakes at once). At least ``horizon_s`` long, longer where the stand comes later.
+    The profile is exact in its phases (:func:`_to_a_stand`, as :func:`reverse_plan`'s): up to ``top`` at
+    ``accel``, on at ``top``, and braking at ``accel`` to a stand at ``dist`` (an ego already too fast to stop
+    within ``dist`` at ``accel`` brakes at once). At least ``horizon_s`` long, longer where the stand comes later.
     """
-    v0 = max(v0, 0.0)
-    top = max(top, v0)
-    phases: list[tuple[float, float, float]] = []  # (duration [s], start speed [m/s], acceleration [m/s^2])
-    if v0 * v0 / (2.0 * accel) >= dist:
-        phases.append((v0 / accel, v0, -accel))
-    else:
-        peak = math.sqrt(accel * dist + 0.5 * v0 * v0)
-        if peak <= top:
-            phases += [((peak - v0) / accel, v0, accel), (peak / accel, peak, -accel)]
-        else:
-            cruise = dist - (2.0 * top * top - v0 * v0) / (2.0 * accel)
-            phases += [((top - v0) / accel, v0, accel), (cruise / top, top, 0.0), (top / accel, top, -accel)]
-    t_end = sum(p[0] for p in phases)
-    t: FloatArray = np.arange(max(int(math.ceil(max(horizon_s, t_end) / dt - 1e-9)) + 1, 2), dtype=np.float64) * dt
-    v = np.zeros(t.shape[0])
-    t_start = 0.0
-    for duration, v_start, a in phases:
-        inside = (t >= t_start) & (t < t_start + duration)
-        v[inside] = v_start + a * (t[inside] - t_start)
-        t_start += duration
+    t, v, _ = _sample_phases(_to_a_stand(max(v0, 0.0), dist, top, accel), horizon_s, dt)
     return t, np.maximum(v, 0.0, out=v)
 
 
-def _creep_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContext, sides: list[tuple]
-                ) -> FloatArray | None:
+def _creep_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContext) -> FloatArray | None:
     """Roll from (nearly) standing into a neighbouring lane, and stand in it, where that stays clear of every box.
 
     For an ego at or below :data:`CREEP_FROM_MPS`, which braking moves too little to leave its lane: along each
@@ -947,8 +967,9 @@ def _creep_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchContex
     into it; rolling 8 m into the exit lane clears it.
     """
     v0 = float(ctx.state.ego[3])
-    if v0 > CREEP_FROM_MPS or not sides:
+    if ctx.state.ego_lane_index is None or v0 > CREEP_FROM_MPS:
         return None
+    sides = ctx.state.road.network.side_lanes(ctx.state.ego_lane_index)
     paths = [lane_path(ctx.state, cfg, lane, ctx.state.route, ctx.reach) for lane in sides]
     for dist in CREEP_DIST_M:
         profile = creep_profile(v0, dist, top=CREEP_MPS, accel=CREEP_ACCEL, horizon_s=cfg.horizon_s, dt=cfg.dt)
@@ -991,31 +1012,10 @@ def reverse_plan(state: WorldState, *, accel: float, back_m: float, max_speed: f
     phases: list[tuple[float, float, float]] = []  # (duration [s], start speed [m/s], acceleration [m/s^2]), signed
     if v0 > 0.0:
         phases.append((v0 / accel, v0, -accel))
-    u0 = max(-v0, 0.0)  # [m/s] backing speed
-    top = max(max_speed, u0)
-    if back_m <= u0 * u0 / (2.0 * accel):
-        phases.append((u0 / accel, -u0, accel))
-    else:
-        peak = math.sqrt(accel * back_m + 0.5 * u0 * u0)  # [m/s] of a triangular profile
-        if peak <= top:
-            phases += [((peak - u0) / accel, -u0, -accel), (peak / accel, -peak, accel)]
-        else:
-            cruise = back_m - (2.0 * top * top - u0 * u0) / (2.0 * accel)  # [m] at top speed
-            phases += [((top - u0) / accel, -u0, -accel), (cruise / top, -top, 0.0), (top / accel, -top, accel)]
-    t_end = sum(p[0] for p in phases)  # [s] standing from here on
-    n = max(int(math.ceil(max(horizon_s, t_end) / dt - 1e-9)) + 1, 2)
-    t = np.arange(n) * dt
-    v = np.zeros(n)
-    s = np.zeros(n)  # [m] signed travel along the heading
-    t_start = s_start = 0.0
-    for duration, v_start, a in phases:
-        later = t >= t_start
-        tau = np.minimum(t[later] - t_start, duration)
-        s[later] = s_start + v_start * tau + 0.5 * a * tau * tau
-        inside = later & (t < t_start + duration)
-        v[inside] = v_start + a * (t[inside] - t_start)
-        s_start += v_start * duration + 0.5 * a * duration * duration
-        t_start += duration
+    # the backing, a roll to a stand mirrored: speeds and accelerations negative
+    phases += [(d, -u, -a) for d, u, a in _to_a_stand(max(-v0, 0.0), back_m, max_speed, accel)]
+    t, v, s = _sample_phases(phases, horizon_s, dt)  # s: [m] signed travel along the heading
+    n = t.shape[0]
     return np.column_stack([t, x0 + s * math.cos(th0), y0 + s * math.sin(th0), np.full(n, th0), v])
 
 
