@@ -82,6 +82,9 @@ class PlannerConfig:
     margin_long: float = 1.0  # [m] added to each vehicle's half-length in the collision check
     margin_lat: float = 0.3  # [m] added to each vehicle's half-width in the collision check
     margin_growth: float = 0.3  # [m/s] extra longitudinal margin per second of prediction time
+    # [s] passing a road user that drives its way (within 26°), the lateral margin is at least margin_lat plus this
+    # times the speed difference, ramped in over the first second of the prediction (planner._costs)
+    margin_pass: float = 0.1
     offroad_margin: float = 0.0  # [m] tolerated excess of the ego centre beyond a lane edge
     ttc_margin_s: float = 2.0  # [s] time-to-collision below which the TTC cost applies
     headway_s: float = 0.6  # [s] time headway to a leader below which the TTC cost applies
@@ -232,7 +235,7 @@ class PlannerConfig:
         for name, high in positive.items():
             _check_range(name, getattr(self, name), 0.0, high, low_open=True)
         nonneg: dict[str, float] = {"margin_long": 20.0, "margin_lat": 20.0, "margin_growth": 20.0,
-                                    "offroad_margin": 20.0, "headway_s": 60.0,
+                                    "margin_pass": 1.0, "offroad_margin": 20.0, "headway_s": 60.0,
                                     "junction_gap_s": 60.0, "junction_merge_gap_s": 60.0, "rss_response_s": 5.0,
                                     "rss_follower_response_s": 5.0, "rss_min_gap": 20.0}
         for name, high in nonneg.items():

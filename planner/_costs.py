@@ -20,7 +20,8 @@ log-prior                     −log λ_m − log N(v₀; v_init_mean, v_init_st
 
 Hard constraints (edges violating them are discarded): |v ω| ≤ max_lat_acc, |ω| / v ≤ max_curvature
 (for v > 1 m/s), the centre of the ego within some lane (|r| ≤ width / 2 + offroad_margin, highway-env's
-``on_lane`` rule), and no overlap of the ego box with any inflated predicted box.
+``on_lane`` rule), and no overlap of the ego box with any inflated predicted box (wider, across, for a road user the
+ego passes: ``margin_pass`` in :func:`interaction_terms`).
 """
 
 from __future__ import annotations
@@ -134,7 +135,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
                       stride: int = 2, pred_speed_t: FloatArray | None = None,
                       pred_crashed: BoolArray | None = None, rss: RSSParams | None = None,
                       rss_allow: FloatArray | None = None, rows: NDArray[np.intp] | None = None,
-                      pred_frame: FloatArray | None = None) -> tuple[BoolArray, FloatArray, FloatArray]:
+                      pred_frame: FloatArray | None = None, margin_pass: float = 0.0,
+                      margin_pass_ramp_s: float = 1.0) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Collision and time-to-collision margin of edges against predicted road users.
 
     Parameters
@@ -163,6 +165,14 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         boxes in straight-line motion falls between checked samples (mplib 0.6.13).
     margin_growth : float
         Extra longitudinal inflation per second of prediction time [m/s].
+    margin_pass, margin_pass_ramp_s : float
+        Passing margin [s] and its ramp [s] (mplib 0.6.24). Where the ego passes a road user driving its way
+        (headings within 26°, ``cos > 0.9``) at ``Δv = v cos − v_o > 0``, that road user's lateral inflation is at
+        least ``margin_lat + margin_pass · Δv · min(t / margin_pass_ramp_s, 1)``: 0.1 s gives 1.8 m at 15 m/s,
+        within the 2 m between two 2 m-wide cars centred in 4 m lanes up to 17 m/s. The ramp leaves an ego that is
+        already close at the decision the plain margin to move away with. A car in a slow queue beside a fast lane
+        can be pushed out of it by a crash within the queue, or move over, faster than an ego passing at 0.3 m can
+        answer (exit-v0 ``lanes_count`` 3, unseen 14712 and 19136). 0 turns it off (mplib 0.6.23's check).
     dt : float
         Prediction grid step [s].
     ttc_margin_s, headway_s : float
@@ -223,7 +233,7 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         v_ego = float(np.max(traj[..., 4]))
         v_max = v_ego + v_o_max
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
-            + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
+            + margin_growth * float(np.max(k_index)) * dt + margin_pass * v_ego + 0.5 * v_max * step \
             + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
             + headway_s * max(v_ego, v_o_max)
         if rss is not None:  # every road user within an RSS distance of the scene must be seen
@@ -276,7 +286,8 @@ def interaction_terms(traj: FloatArray, valid: BoolArray, k_index: NDArray[np.in
         c(sub), c(sub_valid), c(kk), c(ex), c(ex_a), c(pred_xy), c(pred_heading), c(frame), c(speed_t), c(crashed),
         c(allow),
         rss_allow is not None, c(pred_half), c(ego_half), float(np.hypot(*ego_half)), margin_long, margin_lat,
-        margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s, 0.5 * stride * dt)
+        margin_growth, params, rss is not None and rss.oncoming, dt, ttc_margin_s, headway_s, 0.5 * stride * dt,
+        margin_pass, margin_pass_ramp_s)
 
 
 @functools.lru_cache(maxsize=64)
@@ -382,7 +393,8 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                         allow: FloatArray, use_allow: bool, pred_half: FloatArray, ego_half: FloatArray,
                         ego_reach: float, margin_long: float, margin_lat: float, margin_growth: float,
                         rss: FloatArray, oncoming: bool, dt: float, ttc_margin_s: float, headway_s: float,
-                        sweep_s: float) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+                        sweep_s: float, margin_pass: float,
+                        pass_ramp_s: float) -> tuple[BoolArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
     """Box overlap, RSS and TTC terms over (edge, road user, checked sample) triples; see :func:`interaction_terms`.
 
     ``sub``: the checked samples ``[t, x, y, θ, v]`` (B, n', 5); ``kk``: their prediction-grid index; ``ex``: exempt
@@ -424,6 +436,12 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                 vrx, vry = v_o * cos2 - ev * cos1, v_o * sin2 - ev * sin1
                 l2 = ph_l + max(margin_long + margin_growth * t_abs, sweep_s * abs(vrx * cos2 + vry * sin2))
                 w2 = ph_w + max(margin_lat, sweep_s * abs(-vrx * sin2 + vry * cos2))
+                if margin_pass > 0.0:
+                    c12 = cos1 * cos2 + sin1 * sin2
+                    if c12 > 0.9:
+                        dv = ev * c12 - v_o
+                        if dv > 0.0:
+                            w2 = max(w2, ph_w + margin_lat + margin_pass * dv * min(t_abs / pass_ramp_s, 1.0))
                 reach = math.hypot(l2, w2) + ego_reach
                 if not collides[b] and dist2 <= reach * reach:  # separating axes (planner._collision.boxes_overlap)
                     cr = abs(cos1 * cos2 + sin1 * sin2)

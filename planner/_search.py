@@ -1617,7 +1617,8 @@ class PrimitivePlanner:
                                                                       ctx.state.ego_width]) / 2.0,
             exempt, margin_long=cfg.margin_long, margin_lat=cfg.margin_lat, margin_growth=cfg.margin_growth,
             dt=dt, ttc_margin_s=cfg.ttc_margin_s, headway_s=cfg.headway_s, pred_speed_t=pred.speed_t,
-            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow, rows=live, pred_frame=pred.frame)
+            pred_crashed=pred.crashed, rss=self._rss, rss_allow=ctx.rss_allow, rows=live, pred_frame=pred.frame,
+            margin_pass=cfg.margin_pass)
         keep[live[collides]] = False
         if not np.any(keep):
             return []

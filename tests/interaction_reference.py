@@ -22,8 +22,8 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
                       margin_growth: float, dt: float, ttc_margin_s: float, headway_s: float,
                       stride: int = 2, pred_speed_t: FloatArray | None = None,
                       pred_crashed: BoolArray | None = None, rss: RSSParams | None = None,
-                      rss_allow: FloatArray | None = None, bounds: str = "0.6"
-                      ) -> tuple[BoolArray, FloatArray, FloatArray]:
+                      rss_allow: FloatArray | None = None, bounds: str = "0.6", margin_pass: float = 0.0,
+                      margin_pass_ramp_s: float = 1.0) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Collision and time-to-collision margin of edges against predicted road users.
 
     Parameters
@@ -103,7 +103,7 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
         along = pred_speed[:, None, None] * np.cos(o_h0 - traj[None, :, probe, 3])
         closing = np.max(np.abs(traj[None, :, probe, 4] - along), axis=(1, 2))  # (N,)
         slack = float(np.hypot(*ego_half)) + float(np.max(np.hypot(*pred_half.T))) + margin_long \
-            + margin_growth * float(np.max(k_index)) * dt + 0.5 * v_max * step \
+            + margin_growth * float(np.max(k_index)) * dt + margin_pass * v_ego + 0.5 * v_max * step \
             + ttc_margin_s * (closing + 0.5 * v_max * step / max(ttc_margin_s, 1e-9)) \
             + headway_s * max(v_ego, v_o_max if new_bounds else float(np.max(pred_speed)))
         if rss is not None and new_bounds:
@@ -160,6 +160,13 @@ def interaction_terms_arrays(traj: FloatArray, valid: BoolArray, k_index: NDArra
         margin_long + margin_growth * t_abs, sweep * np.abs(vrx * np.cos(o_h) + vry * np.sin(o_h)))
     half_w = pred_half[None, :, None, 1] + np.maximum(
         margin_lat, sweep * np.abs(-vrx * np.sin(o_h) + vry * np.cos(o_h)))
+    # passing a road user that drives the same way, the ego keeps a lateral margin that grows with the speed
+    # difference, ramped in over the first margin_pass_ramp_s of the prediction
+    c12 = np.cos(o_h - ex_h)
+    dv = ex_v * c12 - v_o_t
+    passing = (c12 > 0.9) & (dv > 0.0) & (margin_pass > 0.0)
+    half_w = np.where(passing, np.maximum(half_w, pred_half[None, :, None, 1] + margin_lat + margin_pass * dv
+                                          * np.minimum(t_abs / margin_pass_ramp_s, 1.0)), half_w)
     d = o_xy - ex_xy
     dist2 = d[..., 0] ** 2 + d[..., 1] ** 2
     reach = np.hypot(half_l, half_w) + float(np.hypot(*ego_half))

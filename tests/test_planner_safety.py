@@ -505,7 +505,8 @@ def test_compiled_interaction_check_matches_the_array_form(seed):
     allow = rng.uniform(0.0, 5.0, n_other) if seed % 4 < 2 else None
     rss = None if seed % 5 == 4 else RSSParams(0.4, 5.0, 6.0, 0.5, 4.0, 6.0, 1.0, 1.5, oncoming=seed % 2 == 0)
     kw = dict(margin_long=1.0, margin_lat=0.3, margin_growth=0.3, dt=dt, ttc_margin_s=2.0, headway_s=0.6,
-              pred_speed_t=speed_t, pred_crashed=crashed, rss=rss, rss_allow=allow)
+              pred_speed_t=speed_t, pred_crashed=crashed, rss=rss, rss_allow=allow,
+              margin_pass=0.1 if seed % 3 != 1 else 0.0)
     args = (traj, valid, k_index, pred_xy, o_h, o_v, half, np.array([2.5, 1.0]), exempt)
     got = interaction_terms(*args, **kw)
     want = interaction_terms_arrays(*args, **kw)
@@ -581,6 +582,96 @@ def test_box_check_misses_no_contact_of_straight_line_motion(heading, x0, ox0, v
     traj, pred_xy = _crossing(heading, x0, ox0, v_ego, v_other)
     if _raw_contact(traj, pred_xy, v_ego, v_other):
         assert _check(traj, pred_xy, v_other)
+
+
+def _parallel(v_ego, v_other, heading_other, x_other, y_other, margin_pass, n=41, k=45, dt=0.1):
+    """Whether an edge along +x from the origin at ``v_ego`` collides with a road user at constant speed and heading
+    from (``x_other``, ``y_other``), both 5 m x 2 m, under the passing margin ``margin_pass`` [s]."""
+    from planner._costs import interaction_terms
+
+    t = np.arange(n) * dt
+    traj = np.stack([t, v_ego * t, np.zeros(n), np.zeros(n), np.full(n, v_ego)], axis=-1)[None]
+    tk = np.arange(k) * dt
+    pred_xy = np.stack([x_other + v_other * math.cos(heading_other) * tk,
+                        y_other + v_other * math.sin(heading_other) * tk], axis=-1)[None]
+    return bool(interaction_terms(traj, np.ones((1, n), dtype=bool), np.arange(n)[None], pred_xy,
+                                  np.full((1, k), heading_other), np.array([v_other]), np.array([[2.5, 1.0]]),
+                                  np.array([2.5, 1.0]), np.zeros((1, 1, n), dtype=bool), margin_long=1.0,
+                                  margin_lat=0.3, margin_growth=0.3, dt=dt, ttc_margin_s=2.0, headway_s=0.6,
+                                  margin_pass=margin_pass)[0][0])
+
+
+def test_passing_margin_grows_with_the_speed_difference_to_a_slower_car_alongside():
+    """Passing a car in the next lane at 15 m/s more, with 0.9 m between the bodies, the edge is beside it 0.5–0.9 s
+    on (it starts 10 m behind). The lateral margin 0.3 m + 0.1 s × 15 m/s, ramped in over the first second (1.05–
+    1.65 m there), rejects it; the plain 0.3 m margin does not. It applies to a car the ego passes, driving its way,
+    and to nobody else: not to an oncoming car, not to a faster car passing the ego."""
+    slower = dict(v_ego=20.0, v_other=5.0, heading_other=0.0, x_other=10.0, y_other=2.9)
+    assert not _parallel(**slower, margin_pass=0.0)
+    assert _parallel(**slower, margin_pass=0.1)
+    assert not _parallel(**(slower | {"y_other": 2.0 + 0.3 + 0.1 * 15.0 + 0.05}), margin_pass=0.1)
+    # oncoming at 5 m/s (closing at 25 m/s), alongside 0.4 s on
+    assert not _parallel(v_ego=20.0, v_other=5.0, heading_other=math.pi, x_other=10.0, y_other=2.9, margin_pass=0.1)
+    # a faster car passing the ego, alongside 0.67 s on
+    assert not _parallel(v_ego=5.0, v_other=20.0, heading_other=0.0, x_other=-10.0, y_other=2.9, margin_pass=0.1)
+    # alongside at the decision: the margin starts at the plain 0.3 m, so an ego already close can still move away
+    assert not _parallel(v_ego=20.0, v_other=5.0, heading_other=0.0, x_other=0.0, y_other=3.0, margin_pass=0.1)
+
+
+def _passing_the_exit_queue(library, offset: float, margin_pass: float):
+    """exit-v0 with ``lanes_count`` 3: the ego at 21 m/s in lane 1, ``offset`` m right of its centre (towards the
+    exit), beside a queue at 5 m/s in lane 2. Returns the plan, its PlanInfo, and the smallest clearance to the cars
+    alongside less 0.3 m + 0.1 s × the speed difference, as predicted, over the samples from 1.2 s on (the margin's
+    1 s ramp and one spacing of the checked samples)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = gym.make("exit-v0", config={"lanes_count": 3})
+    env.reset(seed=0)
+    road, ego = env.unwrapped.road, env.unwrapped.vehicle
+    lane = road.network.get_lane(("0", "1", 1))
+    ego.position, ego.heading, ego.speed = lane.position(250.0, offset), 0.0, 21.0
+    ego.lane_index, ego.lane = ("0", "1", 1), lane
+    road.vehicles = [ego]
+    for x in (236.0, 250.0, 264.0, 278.0, 292.0, 306.0):
+        car = IDMVehicle(road, road.network.get_lane(("0", "1", 2)).position(x, 0.0), 0.0, 5.0, target_speed=5.0)
+        car.enable_lane_change = False
+        road.vehicles.append(car)
+    state = WorldState.from_env(env)
+    env.close()
+    cfg = dataclasses.replace(PlannerConfig.for_env("exit-v0"), margin_pass=margin_pass)
+    planner = PrimitivePlanner(library, cfg)
+    plan = planner.plan(state)
+    pred = build_context(state, cfg, float(plan[-1, 0])).prediction
+    worst = np.inf
+    for t, x, y, _, v in plan[plan[:, 0] >= 1.2 - 1e-9]:
+        k = int(np.argmin(np.abs(pred.times - t)))
+        beside = np.abs(pred.xy[:, k, 0] - x) < 0.5 * (pred.length + state.ego_length)
+        gap = np.abs(pred.xy[beside, k, 1] - y) - 0.5 * (pred.width[beside] + state.ego_width)
+        need = 0.3 + 0.1 * np.maximum(v - pred.speed_t[beside, k], 0.0)
+        worst = min(worst, float(np.min(gap - need, initial=np.inf)))
+    return plan, planner.info, worst
+
+
+@pytest.mark.parametrize("offset", [0.0, 1.0])
+def test_passing_a_slow_exit_queue_the_ego_keeps_a_margin_that_grows_with_the_speed_difference(library, offset):
+    """The route cost pulls an ego bound for the exit within its lane towards the exit queue beside it. With the
+    plain 0.3 m lateral margin its plan passes the queue at 21–24 m/s, 0.66–0.89 m from the queue's bodies, where a
+    car pushed out of the queue by a crash in it, or moving over, hits it (exit-v0 ``lanes_count`` 3, unseen: 14712,
+    19136, and 17447 with three heading goals). With the passing margin (``margin_pass`` 0.1 s), from the lane's
+    centre the search's plan keeps it (to within 0.06 m: the check looks at every second sample, and the margin
+    changes by up to 0.04 m between two as the ego slows); from 1 m right of the centre no edge can move away in
+    time, and the gentlest in-lane braking takes the ego back to its lane's centre and slows it down."""
+    plain_plan, plain_info, plain = _passing_the_exit_queue(library, offset, 0.0)
+    assert not plain_info.braking and plain < -0.3, plain  # without the margin the plan hugs the queue
+    plan, info, kept = _passing_the_exit_queue(library, offset, 0.1)
+    assert not info.emergency
+    if offset == 0.0:
+        assert not info.braking and kept >= -0.06, kept
+        assert float(plan[-1, 4]) > 15.0  # it passes the queue, slower, and does not stop beside it
+    else:
+        assert info.braking
+        assert abs(float(plan[-1, 2]) - 4.0) < 0.1  # lane 1's centre line is y = 4 m
+        assert 10.0 < float(plan[-1, 4]) < float(plain_plan[-1, 4]) - 5.0
 
 
 def test_rss_bound_covers_an_edge_accelerating_towards_a_standing_leader():
@@ -1415,8 +1506,9 @@ def test_dense_seed_19758_backs_away_before_it_would_creep():
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+@pytest.mark.parametrize("margin_pass", [0.0, None])
 @pytest.mark.parametrize("seed", [14715, 14918, 16118, 17886])
-def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed):
+def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed, margin_pass):
     """exit-v0 with ``lanes_count`` 3 (unseen, mplib 0.6.19 and 0.6.21; the open pile kind until mplib 0.6.22): cars
     queueing in the exit lane ran into each other, and the ego, changing into lane 1 for the exit, met the widened
     boxes of the pile at every plan. The emergency stop in lane 1 left it standing beside the pile, where a car
@@ -1424,12 +1516,18 @@ def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed)
     IDM does not let see it (14715, 16118), ran into it. Braking into the free lane 0 it passes. In 17886 (unseen,
     mplib 0.6.22) that swerve too met a car in the next lane whose wider box, 0.02 m from the ego's side at the
     decision, was within the collision check's margin; that overlap is now judged with the margins, so the car
-    keeps its own box (``widen_wreck_zone``)."""
+    keeps its own box (``widen_wreck_zone``). That is mplib 0.6.23's check (``margin_pass`` 0). Since mplib 0.6.24
+    the passing margin keeps the ego away from the slow exit queue and slows it beside it, and it passes all four
+    without an emergency plan."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    config = PlannerConfig.for_env("exit-v0")
+    if margin_pass is not None:
+        config = dataclasses.replace(config, margin_pass=margin_pass)
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=config,
                             env_config={"lanes_count": 3}).run(seed).metrics
-    assert metrics["emergency_plans"] >= 1  # the pile still closes the ego's lane
+    if margin_pass == 0.0:
+        assert metrics["emergency_plans"] >= 1  # the pile still closes the ego's lane
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
