@@ -879,12 +879,23 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
     (exit-v0 with ``lanes_count`` 3, seeds 14715, 14918, 14919, 14931 and 16118, unseen): passing a pile of wrecks
     in the exit lane, whose widened boxes close the ego's lane beside it, the emergency stop left the ego standing
     beside the pile, where the next push or a follower that could not see it ran into it; braking into the free
-    lane on the other side cleared every predicted box in all five.
+    lane on the other side cleared every predicted box in all five. Since mplib 0.6.24 it also tries the gentler
+    :data:`SWERVE_GENTLE_DECEL` after those (exit-v0 seed 21179 with ``lanes_count`` 3, unseen): at 10 m/s in lane 1,
+    in the blind stretch of a follower (:mod:`planner._blind`) and beside a car about to be pushed off a crash in
+    lane 2, the harder swerves into lane 0 stood the ego straddling the lanes, still in the follower's path, and the
+    follower ran into its emergency stop; braking at 3 m/s² it reaches lane 0 and drives on.
     """
     if ctx.state.ego_lane_index is None or float(ctx.state.ego[3]) <= 0.0:
         return None
     sides = [lane for lane in ctx.state.road.network.side_lanes(ctx.state.ego_lane_index) if lane not in exclude]
-    return _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for decel in decels for lane in sides])
+    gentle = [d for d in SWERVE_GENTLE_DECEL if d < min(decels)]
+    return _first_clear_braking(ctx, cfg, boxes_only, [(lane, decel) for decel in [*decels, *gentle] for lane in sides])
+
+
+#: [m/s^2] the swerve's gentler braking, tried after ``emergency_decel`` and ``max_brake``: from 10 m/s these stand
+#: the ego within 8.3 and 5.6 m, before the lane-following plan has taken it out of its lane; at 3 m/s² it rolls
+#: 17 m and is in the side lane (exit-v0 seed 21179)
+SWERVE_GENTLE_DECEL = (3.0,)
 
 
 #: [m/s] top speed of the creep into a side lane (:func:`_creep_plan`); a faster ego holds its speed

@@ -1531,6 +1531,21 @@ def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed,
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+def test_exit_seed_21179_swerves_gently_out_of_a_blind_followers_lane():
+    """exit-v0 with ``lanes_count`` 3, seed 21179 (unseen, found with mplib 0.6.24's passing margin; *other*). Slowed
+    beside the exit queue, the ego came into lane 1 at 10 m/s just past the end of a road segment, where a follower
+    on the segment before could not see it, as a crash ahead in lane 2 widened the box of a car about to run into
+    it. Every plan and every stop met one of them. The swerve into lane 0 at 6 or 9 m/s² stands the ego straddling
+    lanes 0 and 1, still in the follower's path, and the follower ran into the emergency stop. Braking at 3 m/s²
+    (``SWERVE_GENTLE_DECEL``, tried after the harder two) takes it into lane 0, and it drives on."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 3}).run(21179).metrics
+    assert metrics["emergency_plans"] >= 1
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 def test_exit_seed_8267_three_goals_brakes_into_the_free_lane_beside_a_crash():
     """exit-v0 with ``lanes_count`` 3, seed 8267 (unseen, mplib 0.6.15), three heading goals per primitive (an option,
     not the preset): heading for lane 2 at 19 m/s in lane 1, the ego met a crash in lane 2 some 20 m ahead whose
