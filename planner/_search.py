@@ -804,14 +804,16 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     three heading goals, unseen: 2.3 m into a lane change towards a pile of wrecks, the ego stopped beside the pile,
     where a car that ran into it was pushed into the ego; braking back in its own lane stayed 4 m clear).
 
-    Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it
-    stays clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened
-    boxes close the ego's lane beside it). Where that runs into one as well, the ego at walking pace backs away in
-    its lane if that stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an ego standing at
-    its line), and where it cannot, an ego too slow for braking to leave its lane rolls into a neighbouring lane and
-    stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it forms). Backing comes first:
-    creeping first, the ego rolled past a car backing up in a jam, whose reversing swung it into the ego
-    (highway-fast-v0 at ``vehicles_density`` 3.5, seed 19758, unseen), where backing, as before, kept clear.
+    Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it stays
+    clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened boxes close
+    the ego's lane beside it; since mplib 0.6.24 also at :data:`SWERVE_GENTLE_DECEL`, which leaves the lane where
+    the harder braking stands the ego straddling it). Where that runs into one as well, the ego at walking pace
+    backs away in its lane if that stays clear (:func:`reverse_escape`; since mplib 0.6.21: a wreck sliding at an
+    ego standing at its line), and where it cannot, an ego too slow for braking to leave its lane rolls into a
+    neighbouring lane and stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it
+    forms). Backing comes first: creeping first, the ego rolled past a car backing up in a jam, whose reversing
+    swung it into the ego (highway-fast-v0 at ``vehicles_density`` 3.5, seed 19758, unseen), where backing, as
+    before, kept clear.
     """
     return emergency_manoeuvre(ctx, cfg)[0]
 
