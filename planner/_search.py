@@ -677,7 +677,7 @@ class PlanInfo:
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
                         tau_lateral: float = 1.0, accel: float = 0.0,
-                        profile: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+                        profile: tuple[FloatArray, FloatArray] | None = None, offset: float = 0.0) -> FloatArray:
     """Follow the reference path's centre line with constant deceleration (0: constant speed).
 
     With ``accel > 0`` (and ``decel == 0``) the speed instead rises at ``accel`` up to the path's
@@ -705,6 +705,9 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
         Acceleration towards the reference speed [m/s²], ≥ 0 (used when ``decel`` is 0).
     profile : (ndarray, ndarray), optional
         Times [s] and speeds [m/s] to follow instead (a junction's timed approach); the last speed is held.
+    offset : float
+        Lateral offset from the centre line that the plan converges to instead [m], positive to the left
+        (:func:`_aside_offset`: stopping at the far side of the lane from a wreck beside it).
 
     Returns
     -------
@@ -748,9 +751,9 @@ def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float,
     # it is the same decay as over time
     reach = max(tau_lateral * v0, CENTRING_MIN_M)  # [m]
     decay = np.exp(-dist / reach)
-    r = r0 * decay
+    r = offset + (r0 - offset) * decay
     pts += r[:, None] * np.column_stack([-np.sin(h), np.cos(h)])
-    theta = h + np.arctan2(-r / reach, 1.0)
+    theta = h + np.arctan2(-(r - offset) / reach, 1.0)
     theta += 2.0 * np.pi * np.round((th0 - theta[0]) / (2.0 * np.pi))
     theta += (th0 - theta[0]) * np.exp(-dist / (0.5 * reach))
     pts += (np.array([x0, y0]) - pts[0]) * decay[:, None]
@@ -763,7 +766,8 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     Before a closed junction gate (``ctx.stop_s`` finite) only decelerations that stop the ego's centre by
     ``stop_s`` are tried, the smallest of them first: a gentler one would carry the ego past the stop line into
     the junction, where it is committed and ends up standing in the crossing traffic (intersection-v0 seeds 23,
-    25, 44 before this rule). None where no braking plan passes.
+    25, 44 before this rule). A plan that would stand the ego beside a wreck in a neighbouring lane brakes to the
+    far side of its lane instead where that passes (:func:`_aside_offset`). None where no braking plan passes.
     """
     decels = np.linspace(cfg.comfort_decel, cfg.emergency_decel, 5)  # [m/s^2]
     if math.isfinite(ctx.stop_s):
@@ -781,8 +785,80 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
             decels = np.concatenate([[need] if need > cfg.comfort_decel else [], decels[decels > need]])
     for decel in decels.tolist():
         plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+        aside = _aside_plan(ctx, cfg, ctx, plan, [decel])
+        if aside is not None:
+            return aside
         if not _plan_collides(ctx, cfg, plan):
             return plan
+    return None
+
+
+#: [m] what the aside stop keeps between the ego's body and its lane's edge (:func:`_aside_offset`)
+ASIDE_EDGE_M = 0.2
+#: [s] the aside stop's lateral convergence time (:func:`lane_following_plan`): braking from 14 m/s at 6 m/s² it
+#: covers 90% of the move before it stands
+ASIDE_TAU_S = 0.5
+#: [m] how far behind a wreck's rear the aside stop reckons with a car pushed across off it: one car's length
+ASIDE_REACH_M = 5.0
+
+
+def _aside_offset(ctx: SearchContext, plan: FloatArray) -> float:
+    """Return the lateral offset [m] at which a braking plan should stand beside a wreck in a neighbouring lane.
+
+    A car that runs into the rear of a wreck can be pushed across, out of its lane, by up to the sum of the two
+    half-widths (:func:`planner._prediction.widen_wreck_zone`): for two 2 m-wide cars its near side ends up 1 m from
+    the centre line of the neighbouring lane, exactly where the side of an ego standing on that centre line is.
+    Which car runs in, and when, the prediction often misses (IDM brakes it to a stop behind the wreck; in
+    highway-env it does not stop in time). So where the plan stands by its end beside a crashed road user in a
+    neighbouring lane (the ego's body alongside the wreck or within :data:`ASIDE_REACH_M` behind it), it should stand
+    at the far side of its lane, :data:`ASIDE_EDGE_M` inside its edge. 0.0 where the plan is still moving at its
+    end, where there is no such wreck, or where there are wrecks on both sides. (Offset wherever a braking plan merely
+    ended beside a wreck, still moving, the ego of exit-v0 seed 22522, unseen, drove on off its lane's centre and,
+    four seconds later, stood harder in front of a follower, which ran into it.)
+
+    Since mplib 0.6.25 (exit-v0 with ``lanes_count`` 3, seed 21592, unseen): braking from 14 m/s in lane 0 for a
+    pile forming in lane 1, the ego stood on its lane's centre line beside the pile, and a car that ran into the
+    pile's rear at 7 m/s was pushed 1.75 m across into it.
+    """
+    pred = ctx.prediction
+    if (pred.crashed is None or not bool(np.any(pred.crashed)) or ctx.state.ego_lane_index is None
+            or plan[-1, 4] > 0.0):
+        return 0.0
+    j = np.flatnonzero(pred.crashed)
+    k = min(plan.shape[0], pred.times.shape[0]) - 1
+    s_j, r_j = ctx.path.project(pred.xy[j, k])
+    s_e, _ = ctx.path.project(plan[-1:, 1:3])
+    lane = ctx.state.road.network.get_lane(ctx.state.ego_lane_index)
+    width = float(lane.width_at(float(lane.local_coordinates(plan[-1, 1:3])[0])))
+    half_l = 0.5 * ctx.state.ego_length
+    beside = ((np.abs(r_j) > 0.75 * width) & (np.abs(r_j) < 1.5 * width)
+              & (s_e[0] + half_l > s_j - 0.5 * pred.length[j] - ASIDE_REACH_M)
+              & (s_e[0] - half_l < s_j + 0.5 * pred.length[j]))
+    if not beside.any():
+        return 0.0
+    left, right = bool(np.any(beside & (r_j > 0))), bool(np.any(beside & (r_j < 0)))
+    if left == right:
+        return 0.0
+    room = max(0.5 * width - 0.5 * ctx.state.ego_width - ASIDE_EDGE_M, 0.0)
+    return -room if left else room
+
+
+def _aside_plan(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext, plan: FloatArray,
+                decels: list[float]) -> FloatArray | None:
+    """Brake along the ego's lane to stand at the far side of it from a wreck beside ``plan``'s end, if clear.
+
+    ``plan`` is the braking plan along the lane's centre line (its end decides :func:`_aside_offset`); the plans at
+    ``decels`` with that offset are checked against ``checked`` in turn. None where there is no wreck beside the
+    end, or no offset plan clears.
+    """
+    offset = _aside_offset(ctx, plan)
+    if offset == 0.0:
+        return None
+    for decel in decels:
+        aside = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt,
+                                    tau_lateral=ASIDE_TAU_S, offset=offset)
+        if not _plan_collides(checked, cfg, aside):
+            return aside
     return None
 
 
@@ -804,6 +880,10 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     three heading goals, unseen: 2.3 m into a lane change towards a pile of wrecks, the ego stopped beside the pile,
     where a car that ran into it was pushed into the ego; braking back in its own lane stayed 4 m clear).
 
+    Before all of these, where the stop would stand the ego beside a wreck in a neighbouring lane, braking to the
+    far side of its lane is taken if it stays clear of every box (:func:`_aside_offset`; since mplib 0.6.25: a car
+    that runs into the wreck's rear is pushed across towards the ego's lane centre).
+
     Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it stays
     clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened boxes close
     the ego's lane beside it; since mplib 0.6.24 also at :data:`SWERVE_GENTLE_DECEL`, which leaves the lane where
@@ -821,11 +901,17 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
 def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatArray, str]:
     """Return :func:`emergency_plan`'s plan and which of its answers it is.
 
-    The kind is ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"``, ``"creep"``,
-    ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a box: nothing cleared them).
+    The kind is ``"aside"`` (braking along the nearest lane to its far side from a wreck beside the stop:
+    :func:`_aside_offset`), ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"``,
+    ``"creep"``, ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a box: nothing cleared
+    them).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    aside = _aside_plan(ctx, cfg, boxes_only, soft, [cfg.emergency_decel, *([cfg.max_brake] if cfg.max_brake >
+                                                                           cfg.emergency_decel else [])])
+    if aside is not None:
+        return aside, "aside"
     if not _plan_collides(boxes_only, cfg, soft):
         return soft, "stop"
     decels = [cfg.emergency_decel]

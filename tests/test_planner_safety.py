@@ -1546,6 +1546,33 @@ def test_exit_seed_21179_swerves_gently_out_of_a_blind_followers_lane():
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+@pytest.mark.parametrize("seed", [21592, 22512])
+def test_exit_seeds_stop_at_the_far_side_of_their_lane_beside_a_forming_pile(monkeypatch, seed):
+    """exit-v0 with ``lanes_count`` 3, seeds 21592 (unseen, found with mplib 0.6.24) and 22512 (unseen, found in
+    mplib 0.6.25's batches with 0.6.24's code), both *other*. In 21592, slowed beside the exit queue, the ego drove
+    in lane 0 at 14.7 m/s when two cars crashed in lane 1 8.6 m ahead of it; every plan met a box, the emergency
+    stop stood it on its lane's centre line beside the pile, and a car that ran into the pile's rear was pushed
+    1.75 m across into it. In 22512 the ego crept in lane 1 beside a pile in lane 2, 1 m off its centre towards it,
+    and a car pushed off the pile's rear by one backing into it hit the ego. Braking to the far side of the lane
+    (``planner._search._aside_offset``: away from the pile, towards smaller y) both drive on."""
+    import planner._search as search
+    from sim import EpisodeRunner
+
+    offsets: list[float] = []
+    aside_offset = search._aside_offset
+
+    def recorded(ctx, plan):
+        offsets.append(aside_offset(ctx, plan))
+        return offsets[-1]
+
+    monkeypatch.setattr(search, "_aside_offset", recorded)
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+                            env_config={"lanes_count": 3}).run(seed).metrics
+    assert metrics["emergency_plans"] >= 1
+    assert any(o < 0.0 for o in offsets)
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
 def test_exit_seed_8267_three_goals_brakes_into_the_free_lane_beside_a_crash():
     """exit-v0 with ``lanes_count`` 3, seed 8267 (unseen, mplib 0.6.15), three heading goals per primitive (an option,
     not the preset): heading for lane 2 at 19 m/s in lane 1, the ego met a crash in lane 2 some 20 m ahead whose
@@ -1572,6 +1599,78 @@ def test_exit_seed_3905_four_lanes_three_goals_stops_clear_of_the_wreck_pile():
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 4}).run(3905).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
+
+
+def test_a_lane_following_plan_converges_to_its_offset_over_distance(base_state):
+    """With ``offset``, the lateral offset decays towards it instead of the centre line: r(s) = r_off + (r0 - r_off)
+    exp(-s / L) over the distance s travelled, L = max(v0 · tau_lateral, CENTRING_MIN_M), and the heading follows
+    that curve's slope (the aside stop, ``planner._search._aside_offset``)."""
+    from planner._search import CENTRING_MIN_M, lane_following_plan
+
+    state = _scene(base_state, (100.0, 4.3, 0.0, 14.0), [])
+    cfg = PlannerConfig()
+    ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
+    plan = lane_following_plan(state, ctx.path, decel=6.0, horizon_s=4.0, dt=0.1, tau_lateral=0.5, offset=-0.8)
+    np.testing.assert_allclose(plan[0, 1:4], state.ego[:3], atol=1e-9)
+    travelled = plan[:, 1] - plan[0, 1]
+    np.testing.assert_allclose(travelled[-1], 14.0**2 / 12.0, atol=1e-6)
+    reach = max(0.5 * 14.0, CENTRING_MIN_M)
+    np.testing.assert_allclose(plan[:, 2] - 4.0, -0.8 + 1.1 * np.exp(-travelled / reach), atol=1e-9)
+    slope = np.arctan(-(plan[:, 2] - 4.0 + 0.8) / reach)
+    np.testing.assert_allclose(plan[:, 3], slope - slope[0] * np.exp(-travelled / (0.5 * reach)), atol=1e-9)
+    np.testing.assert_array_equal(  # offset 0 is the centre line, as before
+        lane_following_plan(state, ctx.path, decel=6.0, horizon_s=4.0, dt=0.1, offset=0.0),
+        lane_following_plan(state, ctx.path, decel=6.0, horizon_s=4.0, dt=0.1))
+
+
+@pytest.mark.parametrize("where", ["beside", "behind the rear", "both sides", "far ahead", "far behind"])
+def test_an_emergency_stop_beside_a_wreck_stands_at_the_far_side_of_its_lane(base_state, where):
+    """A car that runs into a wreck's rear can be pushed across by the sum of the half-widths, to 1 m from the
+    neighbouring lane's centre line, where an ego standing on it is (exit-v0 ``lanes_count`` 3, seed 21592,
+    unseen). So where the emergency stop would stand the ego beside a wreck in a neighbouring lane, or within a car
+    length behind its rear, it brakes to the far side of its lane instead, ``ASIDE_EDGE_M`` inside the edge
+    (``planner._search._aside_offset``). Here the ego brakes from 14 m/s in lane 1 (y = 4) and stops 16.3 m on;
+    with wrecks on both sides, or none beside the stop, it brakes along the centre line, as before; a plan that
+    ends beside the wreck still moving is not offset."""
+    from planner._search import (
+        ASIDE_EDGE_M,
+        ASIDE_REACH_M,
+        ASIDE_TAU_S,
+        _aside_offset,
+        emergency_manoeuvre,
+        lane_following_plan,
+    )
+
+    def wreck(x: float, lane: int):
+        return dataclasses.replace(_car(x, lane, 0.0), crashed=True, idm=None, target_speed=None)
+
+    stand = 100.0 + 14.0**2 / 12.0  # [m] where the centre of the ego stands
+    wrecks = {"beside": [wreck(stand + 1.0, 2)], "behind the rear": [wreck(stand + 2.5 + 2.5 + ASIDE_REACH_M - 0.5, 2)],
+              "both sides": [wreck(stand, 2), wreck(stand - 2.0, 0)], "far ahead": [wreck(stand + 2.5 + 2.5
+                                                                                           + ASIDE_REACH_M + 0.5, 2)],
+              "far behind": [wreck(stand - 5.5, 2)]}[where]
+    cfg = PlannerConfig()
+    state = _scene(base_state, (100.0, 4.0, 0.0, 14.0), wrecks)
+    ctx = build_context(state, cfg, cfg.horizon_s + 3.0 + cfg.dt)
+    plan, kind = emergency_manoeuvre(ctx, cfg)
+    np.testing.assert_allclose(plan[0, 1:5], state.ego, atol=1e-9)
+    assert plan[-1, 4] == 0.0 and plan[-1, 1] == pytest.approx(stand, abs=1e-6)
+    assert not _plan_collides(dataclasses.replace(ctx, rss=None), cfg, plan)
+    if where in ("beside", "behind the rear"):
+        assert kind == "aside"
+        room = 2.0 - 0.5 * state.ego_width - ASIDE_EDGE_M  # [m] from the centre line to ASIDE_EDGE_M inside the edge
+        np.testing.assert_array_equal(plan, lane_following_plan(state, ctx.path, decel=cfg.emergency_decel,
+                                                                horizon_s=cfg.horizon_s, dt=cfg.dt,
+                                                                tau_lateral=ASIDE_TAU_S, offset=-room))
+        assert 4.0 - room <= plan[-1, 2] < 4.0 - 0.9 * room  # 90% of the way to the far side (away from lane 2)
+        assert plan[-1, 2] - 0.5 * state.ego_width > 2.0  # and wholly in its lane
+        moving = plan.copy()
+        moving[-1, 4] = 0.5  # a plan that ends there still moving is not offset (exit-v0 seed 22522)
+        assert _aside_offset(ctx, plan) == -room and _aside_offset(ctx, moving) == 0.0
+    else:
+        assert kind == "stop"
+        np.testing.assert_array_equal(plan, lane_following_plan(state, ctx.path, decel=cfg.emergency_decel,
+                                                                horizon_s=cfg.horizon_s, dt=cfg.dt))
 
 
 @pytest.mark.parametrize("v0", [0.0, 1.5, 4.0, 20.0])
