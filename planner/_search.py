@@ -882,7 +882,10 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
 
     Before all of these, where the stop would stand the ego beside a wreck in a neighbouring lane, braking to the
     far side of its lane is taken if it stays clear of every box (:func:`_aside_offset`; since mplib 0.6.25: a car
-    that runs into the wreck's rear is pushed across towards the ego's lane centre).
+    that runs into the wreck's rear is pushed across towards the ego's lane centre). Where nothing clears, the last
+    resort, braking at the hardest of those decelerations, goes to that far side too (exit-v0 with ``lanes_count``
+    3, seed 19822 with three heading goals, unseen: twice nothing cleared, the centred stop stood the ego 0.44 m off
+    its lane's centre towards the pile, and a car pushed 1.5 m across off it hit the ego).
 
     Where these all run into a predicted box, braking into a neighbouring lane of the same road is taken if it stays
     clear of every box (:func:`_swerve_plan`; since mplib 0.6.22: passing a pile of wrecks whose widened boxes close
@@ -934,6 +937,10 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = _creep_plan(ctx, cfg, boxes_only)
     if plan is not None:
         return plan, "creep"
+    offset = _aside_offset(ctx, soft)
+    if offset != 0.0:  # nothing clears: brake as hard, to the far side of the lane from the wreck (exit-v0 19822)
+        fallback = lane_following_plan(ctx.state, ctx.path, decel=decels[-1], horizon_s=cfg.horizon_s, dt=cfg.dt,
+                                       tau_lateral=ASIDE_TAU_S, offset=offset)
     return fallback, "fallback"
 
 

@@ -1546,6 +1546,34 @@ def test_exit_seed_21179_swerves_gently_out_of_a_blind_followers_lane():
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
 
 
+def test_where_nothing_clears_the_fallback_stop_beside_a_wreck_brakes_to_the_far_side_of_its_lane(base_state):
+    """Where every emergency answer meets a predicted box (here a wreck ahead in the ego's lane 1 within its stopping
+    distance, a wreck in lane 2 beside the stand, a car beside the ego in lane 0) the fallback brakes at
+    ``max_brake`` as before, but to the far side of the lane from the wreck beside it: the least exposed stand
+    (exit-v0 ``lanes_count`` 3, seed 19822 with three heading goals, unseen: the centred fallback stood the ego
+    where a car pushed off the pile next to it hit it)."""
+    from planner._search import ASIDE_EDGE_M, ASIDE_TAU_S, emergency_manoeuvre, lane_following_plan
+
+    def wreck(x: float, lane: int):
+        return dataclasses.replace(_car(x, lane, 0.0), crashed=True, idm=None, target_speed=None)
+
+    cfg = PlannerConfig()
+    state = _scene(base_state, (100.0, 4.0, 0.0, 14.0), [wreck(112.0, 1), wreck(115.0, 2), _car(100.0, 0, 14.0)])
+    ctx = build_context(state, cfg, cfg.horizon_s + 3.0 + cfg.dt)
+    plan, kind = emergency_manoeuvre(ctx, cfg)
+    assert kind == "fallback"
+    room = 2.0 - 0.5 * state.ego_width - ASIDE_EDGE_M
+    np.testing.assert_array_equal(plan, lane_following_plan(state, ctx.path, decel=cfg.max_brake,
+                                                            horizon_s=cfg.horizon_s, dt=cfg.dt,
+                                                            tau_lateral=ASIDE_TAU_S, offset=-room))
+    without = _scene(base_state, (100.0, 4.0, 0.0, 14.0), [wreck(112.0, 1), _car(100.0, 0, 14.0), _car(115.0, 2, 0.0)])
+    ctx = build_context(without, cfg, cfg.horizon_s + 3.0 + cfg.dt)
+    plan, kind = emergency_manoeuvre(ctx, cfg)  # the car in lane 2 has not crashed: centred, as before
+    assert kind == "fallback"
+    np.testing.assert_array_equal(plan, lane_following_plan(without, ctx.path, decel=cfg.max_brake,
+                                                            horizon_s=cfg.horizon_s, dt=cfg.dt))
+
+
 @pytest.mark.parametrize("seed", [21592, 22512])
 def test_exit_seeds_stop_at_the_far_side_of_their_lane_beside_a_forming_pile(monkeypatch, seed):
     """exit-v0 with ``lanes_count`` 3, seeds 21592 (unseen, found with mplib 0.6.24) and 22512 (unseen, found in
