@@ -785,7 +785,7 @@ def braking_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
             decels = np.concatenate([[need] if need > cfg.comfort_decel else [], decels[decels > need]])
     for decel in decels.tolist():
         plan = lane_following_plan(ctx.state, ctx.path, decel=decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-        aside = _aside_plan(ctx, cfg, ctx, plan, [decel])
+        aside = _aside_plan(ctx, cfg, ctx, _aside_offset(ctx, plan), [decel])
         if aside is not None:
             return aside
         if not _plan_collides(ctx, cfg, plan):
@@ -843,15 +843,13 @@ def _aside_offset(ctx: SearchContext, plan: FloatArray) -> float:
     return -room if left else room
 
 
-def _aside_plan(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext, plan: FloatArray,
+def _aside_plan(ctx: SearchContext, cfg: PlannerConfig, checked: SearchContext, offset: float,
                 decels: list[float]) -> FloatArray | None:
-    """Brake along the ego's lane to stand at the far side of it from a wreck beside ``plan``'s end, if clear.
+    """Brake along the ego's lane to stand ``offset`` [m] off its centre line (:func:`_aside_offset`), if clear.
 
-    ``plan`` is the braking plan along the lane's centre line (its end decides :func:`_aside_offset`); the plans at
-    ``decels`` with that offset are checked against ``checked`` in turn. None where there is no wreck beside the
-    end, or no offset plan clears.
+    The plans at ``decels`` are checked against ``checked`` in turn. None where ``offset`` is 0 (no wreck beside the
+    stand), or no offset plan clears.
     """
-    offset = _aside_offset(ctx, plan)
     if offset == 0.0:
         return None
     for decel in decels:
@@ -911,8 +909,9 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
-    aside = _aside_plan(ctx, cfg, boxes_only, soft, [cfg.emergency_decel, *([cfg.max_brake] if cfg.max_brake >
-                                                                           cfg.emergency_decel else [])])
+    offset = _aside_offset(ctx, soft)
+    aside = _aside_plan(ctx, cfg, boxes_only, offset, [cfg.emergency_decel, *([cfg.max_brake] if cfg.max_brake >
+                                                                             cfg.emergency_decel else [])])
     if aside is not None:
         return aside, "aside"
     if not _plan_collides(boxes_only, cfg, soft):
@@ -937,7 +936,6 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = _creep_plan(ctx, cfg, boxes_only)
     if plan is not None:
         return plan, "creep"
-    offset = _aside_offset(ctx, soft)
     if offset != 0.0:  # nothing clears: brake as hard, to the far side of the lane from the wreck (exit-v0 19822)
         fallback = lane_following_plan(ctx.state, ctx.path, decel=decels[-1], horizon_s=cfg.horizon_s, dt=cfg.dt,
                                        tau_lateral=ASIDE_TAU_S, offset=offset)
