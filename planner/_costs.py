@@ -436,15 +436,14 @@ def _interaction_kernel(sub: FloatArray, sub_valid: BoolArray, kk: NDArray[np.in
                 vrx, vry = v_o * cos2 - ev * cos1, v_o * sin2 - ev * sin1
                 l2 = ph_l + max(margin_long + margin_growth * t_abs, sweep_s * abs(vrx * cos2 + vry * sin2))
                 w2 = ph_w + max(margin_lat, sweep_s * abs(-vrx * sin2 + vry * cos2))
-                if margin_pass > 0.0:
-                    c12 = cos1 * cos2 + sin1 * sin2
-                    if c12 > 0.9:
-                        dv = ev * c12 - v_o
-                        if dv > 0.0:
-                            w2 = max(w2, ph_w + margin_lat + margin_pass * dv * min(t_abs / pass_ramp_s, 1.0))
+                c12 = cos1 * cos2 + sin1 * sin2  # cosine of the heading difference
+                if margin_pass > 0.0 and c12 > 0.9:
+                    dv = ev * c12 - v_o
+                    if dv > 0.0:
+                        w2 = max(w2, ph_w + margin_lat + margin_pass * dv * min(t_abs / pass_ramp_s, 1.0))
                 reach = math.hypot(l2, w2) + ego_reach
                 if not collides[b] and dist2 <= reach * reach:  # separating axes (planner._collision.boxes_overlap)
-                    cr = abs(cos1 * cos2 + sin1 * sin2)
+                    cr = abs(c12)
                     sr = abs(sin2 * cos1 - cos2 * sin1)
                     sep = abs(dx * cos1 + dy * sin1) > l1 + l2 * cr + w2 * sr
                     sep = sep or abs(-dx * sin1 + dy * cos1) > w1 + l2 * sr + w2 * cr

@@ -909,17 +909,15 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
+    decels = [cfg.emergency_decel, *([cfg.max_brake] if cfg.max_brake > cfg.emergency_decel else [])]
     offset = _aside_offset(ctx, soft)
-    aside = _aside_plan(ctx, cfg, boxes_only, offset, [cfg.emergency_decel, *([cfg.max_brake] if cfg.max_brake >
-                                                                             cfg.emergency_decel else [])])
+    aside = _aside_plan(ctx, cfg, boxes_only, offset, decels)
     if aside is not None:
         return aside, "aside"
     if not _plan_collides(boxes_only, cfg, soft):
         return soft, "stop"
-    decels = [cfg.emergency_decel]
     fallback = soft
-    if cfg.max_brake > cfg.emergency_decel:
-        decels.append(cfg.max_brake)
+    if len(decels) > 1:
         fallback = lane_following_plan(ctx.state, ctx.path, decel=cfg.max_brake, horizon_s=cfg.horizon_s, dt=cfg.dt)
         if not _plan_collides(boxes_only, cfg, fallback):
             return fallback, "stop"
