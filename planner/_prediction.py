@@ -1237,8 +1237,11 @@ def mobil_lane_changes(state: WorldState, max_range: float = MOBIL_RANGE_M, due_
             continue
         for li in road.network.side_lanes(v.lane_index):
             # on the ego's road, a lane change into a lane two or more from the ego's cannot meet its plans
-            # (one lane change each way within the horizon)
-            if tuple(li[:2]) == ego_road and abs(int(li[2]) - ego_k) > 1:
+            # (one lane change each way within the horizon). Except one backing up: to back into the lane beyond,
+            # highway-env's controller swings its nose the other way, towards the ego (highway-fast-v0 at
+            # vehicles_density 3.0, seed 25029, unseen: a car backing at 2 m/s in the lane beside the ego's, bound
+            # for the lane beyond, turned by 0.7 rad, its front corner 1.4 m into the ego's lane, unpredicted)
+            if tuple(li[:2]) == ego_road and abs(int(li[2]) - ego_k) > 1 and float(v.speed) > 0.0:
                 continue
             if not road.network.get_lane(li).is_reachable_from(v.position):
                 continue

@@ -894,7 +894,10 @@ def emergency_plan(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray:
     neighbouring lane and stands there (:func:`_creep_plan`; since mplib 0.6.23: standing beside a pile as it
     forms). Backing comes first: creeping first, the ego rolled past a car backing up in a jam, whose reversing
     swung it into the ego (highway-fast-v0 at ``vehicles_density`` 3.5, seed 19758, unseen), where backing, as
-    before, kept clear.
+    before, kept clear. The last answer before the fallback stop is the rolling swerve: into a neighbouring lane at
+    nearly the ego's speed (:data:`SWERVE_ROLLING_DECEL`; since mplib 0.6.26: a car backing down the ego's lane at
+    12-20 m/s, which no stop, backing or harder swerve escapes, and the ego too fast to creep; highway-fast-v0 at
+    ``vehicles_density`` 3.5, seed 26077, unseen).
     """
     return emergency_manoeuvre(ctx, cfg)[0]
 
@@ -903,9 +906,9 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     """Return :func:`emergency_plan`'s plan and which of its answers it is.
 
     The kind is ``"aside"`` (braking along the nearest lane to its far side from a wreck beside the stop:
-    :func:`_aside_offset`), ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"``,
-    ``"creep"``, ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a box: nothing cleared
-    them).
+    :func:`_aside_offset`), ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"`` (the
+    rolling swerve too), ``"creep"``, ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a
+    box: nothing cleared them).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
@@ -934,6 +937,9 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = _creep_plan(ctx, cfg, boxes_only)
     if plan is not None:
         return plan, "creep"
+    plan = _swerve_plan(ctx, cfg, boxes_only, list(SWERVE_ROLLING_DECEL), exclude=straddled)
+    if plan is not None:
+        return plan, "swerve"
     if offset != 0.0:  # nothing clears: brake as hard, to the far side of the lane from the wreck (exit-v0 19822)
         fallback = lane_following_plan(ctx.state, ctx.path, decel=decels[-1], horizon_s=cfg.horizon_s, dt=cfg.dt,
                                        tau_lateral=ASIDE_TAU_S, offset=offset)
@@ -987,6 +993,11 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
 #: the ego within 8.3 and 5.6 m, before the lane-following plan has taken it out of its lane; at 3 m/s² it rolls
 #: 17 m and is in the side lane (exit-v0 seed 21179)
 SWERVE_GENTLE_DECEL = (3.0,)
+
+#: [m/s^2] the rolling swerve's braking: into a neighbouring lane at (nearly) the ego's speed, the last answer before
+#: the fallback stop, where every stop, backing and creep would be hit (highway-fast-v0 at vehicles_density 3.5,
+#: seed 26077: a car backing down the ego's lane at 12-20 m/s)
+SWERVE_ROLLING_DECEL = (1.0, 0.0)
 
 
 #: [m/s] top speed of the creep into a side lane (:func:`_creep_plan`); a faster ego holds its speed

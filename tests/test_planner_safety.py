@@ -1831,3 +1831,46 @@ def test_only_the_nearest_follower_with_nobody_between_can_lose_sight_of_the_ego
     car.position = np.array([98.0, 0.0])  # 2 m short of the end: it looks at the next lane already
     state = WorldState.from_vehicles(road, ego, time=0.0, dt_sim=1 / 15)
     assert blind_followers(state, 4.0) == ()
+
+
+def test_dense_seed_25029_predicts_the_lane_change_of_a_car_backing_away_from_the_ego():
+    """highway-fast-v0 at ``vehicles_density`` 3.0, seed 25029 (unseen, found in mplib 0.6.26's batches with 0.6.25's
+    code): a car backing up at 2 m/s in the lane beside the ego's was due a lane change into the lane beyond. The
+    prediction left out MOBIL's lane changes into lanes two from the ego's, which a car driving forwards cannot bring
+    into the ego's way; but highway-env backs a car into that lane by swinging its nose towards the ego, and its front
+    corner came 1.4 m into the ego's lane. The ego, at 13 m/s, braked one decision too late and ran into it
+    (ego-caused). The lane change is now predicted at the decision before MOBIL takes it; the ego stands, and the car
+    passes 0.7 m from it."""
+    from planner._prediction import mobil_lane_changes
+    from sim import EpisodeRunner
+
+    runner = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), max_episode_s=10.0,
+                           env_config={"vehicles_density": 3.0})  # hit at 7.8 s before the fix
+    driver, planner = runner.driver, runner.planner
+    driver.reset(seed=25029)
+    planner.reset()
+    while driver.time < 6.4 - 1e-9:
+        driver.follow(planner.plan(driver.world_state()), runner.period)
+    state = driver.world_state()
+    backing = [(i, g.target_lane_index) for i, g in mobil_lane_changes(state) if float(g.state[3]) < 0.0]
+    assert [lane for _, lane in backing] == [("0", "1", 0)]  # from lane 1, away from the ego's lane 2
+    assert state.ego_lane_index == ("0", "1", 2)
+    assert state.others[backing[0][0]].lane_index == ("0", "1", 1)
+    metrics = runner.run(25029).metrics
+    assert metrics["emergency_plans"] >= 1
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
+
+
+def test_dense_seed_26077_swerves_at_speed_from_a_car_backing_down_its_lane():
+    """highway-fast-v0 at ``vehicles_density`` 3.5, seed 26077 (unseen, found in mplib 0.6.26's batches with 0.6.25's
+    code): a car 40 m ahead in the ego's lane backed towards it at 12 m/s, speeding up to 20 m/s (highway-env's IDM in
+    reverse: with a negative speed, its desired gap grows with the speed squared, and it keeps accelerating backwards).
+    At 5.3 m/s, every stop, every swerve braking at 3 m/s² or more and the fallback stop met its predicted box; too fast
+    to creep, the ego stood and was hit (ego-caused by the rule). Driving into the next lane at its speed, braking at
+    1 m/s² at most, clears every box, and is now the last answer before the fallback."""
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("highway-fast-v0", "primitives", bundled_library(), max_episode_s=14.0,
+                            env_config={"vehicles_density": 3.5}).run(26077).metrics  # hit at 10.6 s before
+    assert metrics["emergency_plans"] >= 1
+    assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
