@@ -153,25 +153,20 @@ class PlannerConfig:
         at ``spawn_probability`` 0.9. On three later fresh batches (130 episodes) it arrived 85 against 80 and met
         one collision, seed 5148 at ``spawn_probability`` 0.8, which collides without it too (README, closed loop).
 
-        ``exit-v0`` keeps the defaults. Three heading goals per primitive at the root (``n_goal_heading=3``: goal
-        mean and mean ± std) let the ego cross the lanes to the exit much faster: arrived 11 of seeds 0-49 instead
-        of 2 (mplib 0.6.15), and 62 of 270 unseen episodes instead of 4. But they take the ego into the crowded
-        right-hand lanes, where wrecks happen. Tried in mplib 0.6.9, they met three collisions on unseen traffic
-        (3926, 3933, 3905); 3926 is avoided since the wreck zone (:func:`planner._prediction.widen_wreck_zone`) and
-        3905 since mplib 0.6.15 (the emergency stop mid lane change may brake along the lane the ego comes from,
-        :func:`planner._search.emergency_plan`). Tried again in mplib 0.6.15, they met two more (``lanes_count``
-        3, seeds 8263 and 8267, *other*: emergency stops in a live lane beside wrecks in the next one, rear-ended
-        by a follower), where one goal meets none; so it is not the preset (README, closed loop). Since mplib
-        0.6.16 8263 passes (two wrecks in line are pushed apart along the lane, not across it:
-        :func:`planner._prediction.widen_wreck_zone`); 8267 still collides. mplib 0.6.17 tried a second search with
-        the wreck zone from each predicted touch on, where the zone over the whole horizon leaves no plan: 8267
-        passes, but one goal then collides on unseen 12053, and with the retry's plan taken only where braking
-        after one replanning period still passes, three goals collide on unseen 9652; not kept. With mplib 0.6.22's
-        emergency plan, which may brake into a free neighbouring lane, three goals pass 8267 and the fifteen other
-        exit-v0 seeds of earlier releases' wrecks and piles, and arrive in 11 of seeds 0-49 with no collision, but
-        collide on one of 330 unseen episodes (17447 with ``lanes_count`` 3, *other*: passing at 22 m/s in the right
-        half of lane 1, 0.7 m from a slow exit queue, the ego was hit by a car pushed out of the queue 0.2 s after
-        the decision that first saw it crash), where one goal has none; so they stay an option.
+        ``exit-v0`` (since mplib 0.6.27): three heading goals per primitive at the root (``n_goal_heading=3``: goal
+        mean and mean ± std), five speed goals (``n_goal_speed=5``) and a 6 s horizon of three edges
+        (``horizon_s=6.0``, ``max_depth=3``). The exit needs up to six lane changes into ever slower lanes within
+        about 360 m; each must leave the RSS distance to the new leader, which at the ego's speed means first
+        dropping back behind a slower car of the next lane. One heading goal drifts across at 0.3-1 m/s, and a
+        4 s horizon of two edges does not see the lane change that braking makes possible. Arrived on seeds 0-49:
+        2 (the defaults), 9 (three heading goals alone), 19 (and the 6 s horizon), 24 (and five speed goals); on
+        the 389 episodes of exit-v0 checked with it in mplib 0.6.27 (seeds 0-49, the 29 exit-v0 seeds of earlier
+        releases' wrecks and piles, and unseen batches of 3 to 5 lanes, densities 1.5 to 2.5 and aggressive
+        traffic), 196 arrivals and no collision. Plan time p50 about 20 ms against 15 ms. Three heading goals
+        alone were tried since mplib 0.6.9 and met collisions on unseen traffic (3926, 3933, 3905, 8263, 8267,
+        17447: wrecks and piles in the crowded right-hand lanes), each fixed since by the wreck zone, the emergency
+        stop mid lane change, the braking and creeping into a free neighbouring lane and the passing margin
+        (:mod:`planner._search`, :func:`planner._prediction.widen_wreck_zone`); all of them pass with this preset.
 
         Every other scenario uses the defaults, because the heavier progress/speed weights made the roundabout
         less human-like (0.52 -> 0.76).
@@ -190,6 +185,8 @@ class PlannerConfig:
                        w_progress=3.0, w_speed=0.6, cap_speed_goals=True)
         if env_id == "intersection-v0":
             return cls(comfort_lat_acc=4.0, junction_accel=3.0, junction_timed_approach=True)
+        if env_id == "exit-v0":
+            return cls(n_goal_heading=3, n_goal_speed=5, horizon_s=6.0, max_depth=3)
         return cls()
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> PlannerConfig:

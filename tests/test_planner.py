@@ -585,19 +585,35 @@ def test_closing_on_a_slow_leader_with_the_next_lane_taken_brakes_in_lane():
     env.close()
 
 
-def test_three_heading_goals_take_the_exit_where_one_drifts():
-    """exit-v0 seed 16: with one heading goal per primitive (the default: its goal mean) the ego drifts rightwards at
-    0.3-1 m/s and is still lanes short of the exit lane when the exit section ends; with three (mean and mean ± std,
-    ``n_goal_heading=3``, not the preset: README) it takes the exit, without a collision and on the road. (Seed 9 was
-    the example until mplib 0.6.12, whose braking plans centre over distance: there both now drift; seed 10 until
-    mplib 0.6.24, whose passing margin slows the three-goal ego beside the exit queue there, so that it no longer
-    reaches the exit: three goals arrive in 9 of seeds 0-49 with it, 11 without.)"""
+def test_the_exit_preset_takes_the_exit_where_shorter_searches_drift():
+    """exit-v0 seed 2: the preset (three heading goals, five speed goals, a 6 s horizon of three edges, mplib
+    0.6.27) takes the exit, without a collision and on the road. With the plain defaults (one heading goal, the
+    preset until mplib 0.6.26) the ego drifts rightwards at 0.3-1 m/s and is lanes short of the exit lane when the
+    exit section ends; with three heading goals but the default 4 s horizon of two edges it stays beside the slower
+    cars of the next lane, where no lane change leaves the RSS distance to its new leader, instead of dropping back
+    behind one. (Seeds 9, 10 and 16 were the examples of one goal against three until mplib 0.6.26.)"""
     from mplib import bundled_library
     from sim import EpisodeRunner
 
     library = bundled_library()
-    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
-    three = EpisodeRunner("exit-v0", "primitives", library, config=wide).run(16).metrics
-    assert three["arrived"] and not three["crashed"] and not three["offroad"]
-    one = EpisodeRunner("exit-v0", "primitives", library).run(16).metrics
+    preset = EpisodeRunner("exit-v0", "primitives", library).run(2).metrics
+    assert preset["arrived"] and not preset["crashed"] and not preset["offroad"]
+    short = PlannerConfig().with_overrides({"n_goal_heading": 3})
+    three = EpisodeRunner("exit-v0", "primitives", library, config=short).run(2).metrics
+    assert not three["arrived"] and not three["crashed"]
+    one = EpisodeRunner("exit-v0", "primitives", library, config=PlannerConfig()).run(2).metrics
     assert not one["arrived"] and not one["crashed"]
+
+
+@pytest.mark.parametrize(("seed", "env_config"), [(8263, {"lanes_count": 3}), (8267, {"lanes_count": 3}),
+                                                  (17447, {"lanes_count": 3}), (3905, {"lanes_count": 4}),
+                                                  (3926, {"lanes_count": 4}), (3933, {"vehicles_count": 30})])
+def test_the_exit_preset_passes_the_wreck_and_pile_seeds_of_earlier_releases(seed, env_config):
+    """The unseen exit-v0 seeds on which three heading goals per primitive collided in earlier releases (mplib
+    0.6.9-0.6.22: wrecks and piles in the crowded right-hand lanes, *other* by the rule) pass with the preset that
+    has three heading goals since mplib 0.6.27: no collision, on the road."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), env_config=env_config).run(seed).metrics
+    assert not metrics["crashed"] and not metrics["offroad"]

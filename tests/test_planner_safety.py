@@ -33,6 +33,13 @@ from planner._world import OtherVehicle
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
 
+# exit-v0's preset until mplib 0.6.26: the plain defaults (one heading goal per primitive, a 4 s horizon of two
+# edges). The exit-v0 seeds below were found and fixed under it, and pin it so that each still shows its own
+# mechanism; the preset since mplib 0.6.27 passes them all (test_planner.py,
+# test_the_exit_preset_passes_the_wreck_and_pile_seeds_of_earlier_releases).
+EXIT_0626 = PlannerConfig()
+
+
 @pytest.fixture(scope="module")
 def library():
     return bundled_library()
@@ -638,7 +645,7 @@ def _passing_the_exit_queue(library, offset: float, margin_pass: float):
         road.vehicles.append(car)
     state = WorldState.from_env(env)
     env.close()
-    cfg = dataclasses.replace(PlannerConfig.for_env("exit-v0"), margin_pass=margin_pass)
+    cfg = dataclasses.replace(EXIT_0626, margin_pass=margin_pass)
     planner = PrimitivePlanner(library, cfg)
     plan = planner.plan(state)
     pred = build_context(state, cfg, float(plan[-1, 0])).prediction
@@ -899,7 +906,7 @@ def test_a_follower_on_the_previous_road_segment_is_a_follower(library):
     leader = _car(436.0, 2, 16.0, target_speed=8.0, lanes=("1", "2"))  # slowing down
     state = _scene(base, (420.0, 8.0, 0.0, 16.5), [follower, other_lane, leader])
     assert state.ego_lane_index == ("1", "2", 2)
-    cfg = PlannerConfig.for_env("exit-v0")
+    cfg = EXIT_0626
     ctx = build_context(state, cfg, cfg.horizon_s + cfg.dt)
     assert ctx.exempt_follower.tolist() == [True, False, False]
     assert braking_plan(ctx, cfg) is not None
@@ -1153,7 +1160,7 @@ def test_exit_seed_8263_passes_two_wrecks_in_line_in_the_next_lane():
     two wrecks in line apart along the lane: the ego drives past."""
     from sim import EpisodeRunner
 
-    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    wide = EXIT_0626.with_overrides({"n_goal_heading": 3})
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 3}).run(8263).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
@@ -1168,7 +1175,7 @@ def test_exit_seed_9709_four_lanes_drives_past_a_pile_that_a_push_will_reach():
     keeps the ego driving past."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=EXIT_0626,
                             env_config={"lanes_count": 4}).run(9709).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
 
@@ -1181,7 +1188,7 @@ def test_exit_seed_12053_brakes_behind_a_pile_that_pushes_a_car_across():
     in mplib 0.6.17 and not kept) was hit; the ego brakes behind the pile."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=EXIT_0626,
                             env_config={"lanes_count": 3}).run(12053).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
 
@@ -1194,7 +1201,7 @@ def test_exit_seed_3926_four_lanes_passes_a_car_pushed_off_a_wreck():
     the wreck zone the ego keeps clear of where the push can put it: no collision."""
     from sim import EpisodeRunner
 
-    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    wide = EXIT_0626.with_overrides({"n_goal_heading": 3})
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 4}).run(3926).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
@@ -1487,7 +1494,7 @@ def test_exit_wrecks_ahead_the_ego_creeps_into_the_free_lane(seed):
     follower's lane, and a follower hit it there."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=EXIT_0626,
                             env_config={"lanes_count": 3}).run(seed).metrics
     assert metrics["emergency_plans"] >= 1  # the pile still closes every plan
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
@@ -1521,7 +1528,7 @@ def test_passing_a_pile_in_the_exit_lane_the_ego_brakes_into_the_free_lane(seed,
     without an emergency plan."""
     from sim import EpisodeRunner
 
-    config = PlannerConfig.for_env("exit-v0")
+    config = EXIT_0626
     if margin_pass is not None:
         config = dataclasses.replace(config, margin_pass=margin_pass)
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=config,
@@ -1540,7 +1547,7 @@ def test_exit_seed_21179_swerves_gently_out_of_a_blind_followers_lane():
     (``SWERVE_GENTLE_DECEL``, tried after the harder two) takes it into lane 0, and it drives on."""
     from sim import EpisodeRunner
 
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=EXIT_0626,
                             env_config={"lanes_count": 3}).run(21179).metrics
     assert metrics["emergency_plans"] >= 1
     assert not metrics["crashed"] and not metrics["offroad"], metrics["crash"]
@@ -1594,7 +1601,7 @@ def test_exit_seeds_stop_at_the_far_side_of_their_lane_beside_a_forming_pile(mon
         return offsets[-1]
 
     monkeypatch.setattr(search, "_aside_offset", recorded)
-    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(),
+    metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=EXIT_0626,
                             env_config={"lanes_count": 3}).run(seed).metrics
     assert metrics["emergency_plans"] >= 1
     assert any(o < 0.0 for o in offsets)
@@ -1609,7 +1616,7 @@ def test_exit_seed_8267_three_goals_brakes_into_the_free_lane_beside_a_crash():
     until mplib 0.6.22). Braking into the free lane 0 it passes."""
     from sim import EpisodeRunner
 
-    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    wide = EXIT_0626.with_overrides({"n_goal_heading": 3})
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 3}).run(8267).metrics
     assert metrics["emergency_plans"] >= 1
@@ -1623,7 +1630,7 @@ def test_exit_seed_3905_four_lanes_three_goals_stops_clear_of_the_wreck_pile():
     (*other*). Braking back in the lane it came from, the ego stays clear, and takes the exit."""
     from sim import EpisodeRunner
 
-    wide = PlannerConfig.for_env("exit-v0").with_overrides({"n_goal_heading": 3})
+    wide = EXIT_0626.with_overrides({"n_goal_heading": 3})
     metrics = EpisodeRunner("exit-v0", "primitives", bundled_library(), config=wide,
                             env_config={"lanes_count": 4}).run(3905).metrics
     assert not metrics["crashed"] and not metrics["offroad"]
