@@ -61,7 +61,7 @@ def test_config_rejects_bad_values(kwargs):
 
 
 def test_config_for_env_presets():
-    """The highways and the intersection have their own presets; every other scenario gets the defaults."""
+    """The highways, the intersection and the exit have their own presets; every other scenario gets the defaults."""
     fast = PlannerConfig.for_env("highway-fast-v0")
     assert fast.cap_speed_goals and fast.w_prior == 0.0 and fast.max_primitives == 5
     assert fast.w_progress == 3.0 and fast.w_speed == 0.6
@@ -70,7 +70,9 @@ def test_config_for_env_presets():
     assert (junction.comfort_lat_acc, junction.junction_accel, junction.junction_timed_approach) == (4.0, 3.0, True)
     assert junction == PlannerConfig(comfort_lat_acc=4.0, junction_accel=3.0, junction_timed_approach=True)
     assert not PlannerConfig().junction_timed_approach
-    for env_id in ("merge-v0", "roundabout-v0", "exit-v0", "two-way-v0", "u-turn-v0", "racetrack-v0",
+    assert PlannerConfig.for_env("exit-v0") == PlannerConfig(n_goal_heading=3, n_goal_speed=5, horizon_s=6.0,
+                                                             max_depth=3)
+    for env_id in ("merge-v0", "roundabout-v0", "two-way-v0", "u-turn-v0", "racetrack-v0",
                    "lane-keeping-v0"):
         assert PlannerConfig.for_env(env_id) == PlannerConfig()
 
