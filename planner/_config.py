@@ -160,9 +160,9 @@ class PlannerConfig:
         dropping back behind a slower car of the next lane. One heading goal drifts across at 0.3-1 m/s, and a
         4 s horizon of two edges does not see the lane change that braking makes possible. Arrived on seeds 0-49:
         2 (the defaults), 9 (three heading goals alone), 19 (and the 6 s horizon), 24 (and five speed goals); on
-        the 389 episodes of exit-v0 checked with it in mplib 0.6.27 (seeds 0-49, the 29 exit-v0 seeds of earlier
-        releases' wrecks and piles, and unseen batches of 3 to 5 lanes, densities 1.5 to 2.5 and aggressive
-        traffic), 196 arrivals and no collision. Plan time p50 about 20 ms against 15 ms. Three heading goals
+        the 889 episodes of exit-v0 checked with it in mplib 0.6.27 (seeds 0-49, the 29 exit-v0 seeds of earlier
+        releases' wrecks and piles, and unseen batches of 2 to 7 lanes, densities 1.0 to 3.0, aggressive and
+        defensive traffic), 426 arrivals and no collision. Plan time p50 about 20 ms against 15 ms. Three heading goals
         alone were tried since mplib 0.6.9 and met collisions on unseen traffic (3926, 3933, 3905, 8263, 8267,
         17447: wrecks and piles in the crowded right-hand lanes), each fixed since by the wreck zone, the emergency
         stop mid lane change, the braking and creeping into a free neighbouring lane and the passing margin
