@@ -162,7 +162,7 @@ class PlannerConfig:
         2 (the defaults), 9 (three heading goals alone), 19 (and the 6 s horizon), 24 (and five speed goals); on
         the 889 episodes of exit-v0 checked with it in mplib 0.6.27 (seeds 0-49, the 29 exit-v0 seeds of earlier
         releases' wrecks and piles, and unseen batches of 2 to 7 lanes, densities 1.0 to 3.0, aggressive and
-        defensive traffic), 426 arrivals and no collision. Plan time p50 about 20 ms against 15 ms. Three heading goals
+        defensive traffic), 426 arrivals and no collision. Plan CPU p50 about 23 ms against 15 ms. Three heading goals
         alone were tried since mplib 0.6.9 and met collisions on unseen traffic (3926, 3933, 3905, 8263, 8267,
         17447: wrecks and piles in the crowded right-hand lanes), each fixed since by the wreck zone, the emergency
         stop mid lane change, the braking and creeping into a free neighbouring lane and the passing margin
