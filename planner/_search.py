@@ -980,7 +980,9 @@ def _swerve_plan(ctx: SearchContext, cfg: PlannerConfig, boxes_only: SearchConte
     :data:`SWERVE_GENTLE_DECEL` after those (exit-v0 seed 21179 with ``lanes_count`` 3, unseen): at 10 m/s in lane 1,
     in the blind stretch of a follower (:mod:`planner._blind`) and beside a car about to be pushed off a crash in
     lane 2, the harder swerves into lane 0 stood the ego straddling the lanes, still in the follower's path, and the
-    follower ran into its emergency stop; braking at 3 m/s² it reaches lane 0 and drives on.
+    follower ran into its emergency stop; braking at 3 m/s² it reaches lane 0 and drives on. The gentler braking is
+    added only below ``decels``: the rolling swerve's call (:data:`SWERVE_ROLLING_DECEL`, 1 and 0 m/s², since mplib
+    0.6.26) tries its own decelerations alone.
     """
     if ctx.state.ego_lane_index is None or float(ctx.state.ego[3]) <= 0.0:
         return None
