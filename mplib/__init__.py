@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from mplib.errors import DataError, LibraryFileError, MplibError, NotFittedError, ParameterError
 
-__version__ = "0.6.27"
+__version__ = "0.6.28"
 
 if TYPE_CHECKING:
     from mplib._changepoint import PELTSegmenter

@@ -64,6 +64,7 @@ from planner._config import PlannerConfig
 from planner._costs import follower_deficits, interaction_terms, kinematic_terms, warm_up_kernels
 from planner._junction import (
     APPROACH_DECELS,
+    ENTRY_TOLERANCE_M,
     JunctionGate,
     approach_profile,
     can_stop_before_entry,
@@ -331,7 +332,9 @@ def build_context(state: WorldState, config: PlannerConfig, t_max: float, immine
             branching[i] = _branches_off(network, li, None if prediction.route is None else prediction.route[i],
                                          ego_index)
             behind = behind and not branching[i]
-        exempt[i] = behind
+        # a wreck behind does not brake for the ego as a follower does: it slides on, and its box is checked (planted:
+        # a wreck sliding up behind the ego standing at its line was exempt, and the emergency stop counted as clear)
+        exempt[i] = behind and not (prediction.crashed is not None and bool(prediction.crashed[i]))
     boxes = np.ascontiguousarray(np.array([_lane_box(lane) for _, lane in lanes]).reshape(-1, 4))
     shared = shared_opposite_lanes(state.road.network)
     contraflow = np.array([li in shared for li, _ in lanes], dtype=bool)  # both keyed by RoadNetwork.lanes_dict
@@ -659,6 +662,9 @@ class PlanInfo:
     creep : bool
         The ego creeps into a neighbouring lane out of a predicted impact that no stop avoids, or goes on with that
         creep (:func:`_creep_plan`).
+    forward : bool
+        The ego rolls on a little in its lane out of a predicted impact that nothing else avoids
+        (:func:`forward_escape`).
     sequence : list of (primitive index, Δθ, Δv, T)
         The primitives of the returned plan.
     """
@@ -673,6 +679,7 @@ class PlanInfo:
     way_out: bool = False
     reverse: bool = False
     creep: bool = False
+    forward: bool = False
 
 
 def lane_following_plan(state: WorldState, path: ReferencePath, *, decel: float, horizon_s: float, dt: float,
@@ -907,8 +914,8 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
 
     The kind is ``"aside"`` (braking along the nearest lane to its far side from a wreck beside the stop:
     :func:`_aside_offset`), ``"stop"`` (braking along the nearest lane, clear), ``"straddled"``, ``"swerve"`` (the
-    rolling swerve too), ``"creep"``, ``"reverse"``, or ``"fallback"`` (braking along the nearest lane that meets a
-    box: nothing cleared them).
+    rolling swerve too), ``"creep"``, ``"reverse"``, ``"forward"`` (:func:`forward_escape`), or ``"fallback"``
+    (braking along the nearest lane that meets a box: nothing cleared them).
     """
     boxes_only = replace(ctx, rss=None)
     soft = lane_following_plan(ctx.state, ctx.path, decel=cfg.emergency_decel, horizon_s=cfg.horizon_s, dt=cfg.dt)
@@ -940,6 +947,9 @@ def emergency_manoeuvre(ctx: SearchContext, cfg: PlannerConfig) -> tuple[FloatAr
     plan = _swerve_plan(ctx, cfg, boxes_only, list(SWERVE_ROLLING_DECEL), exclude=straddled)
     if plan is not None:
         return plan, "swerve"
+    plan = forward_escape(ctx, cfg)
+    if plan is not None:
+        return plan, "forward"
     if offset != 0.0:  # nothing clears: brake as hard, to the far side of the lane from the wreck (exit-v0 19822)
         fallback = lane_following_plan(ctx.state, ctx.path, decel=decels[-1], horizon_s=cfg.horizon_s, dt=cfg.dt,
                                        tau_lateral=ASIDE_TAU_S, offset=offset)
@@ -1169,6 +1179,60 @@ def reverse_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
             if not _stays_in_lane(plan, lane):
                 break  # the same distance at another acceleration leaves it too
             plans.append(plan)
+    return _first_clear_at_shrinking_margins(checked, cfg, plans)
+
+
+#: [m] forward moves the forward escape tries, the shortest first (:func:`forward_escape`)
+FORWARD_M = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def forward_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
+    """Roll on a little in the ego's lane, out of a predicted impact that no stop, backing or creep avoids.
+
+    The last answer of :func:`emergency_manoeuvre` before the fallback, and only at walking pace (``0 ≤ v ≤
+    max_reverse_speed``). intersection-v0 seed 31496 at ``spawn_probability`` 0.8, unseen: two other cars crashed
+    on the road out beside the ego's entry lane, and one wreck slid on towards the rear of the ego, standing 0.9 m
+    before the end of its lane. Backing met the slide, and standing met its predicted box at the ego's rear corner;
+    the wreck came to rest 2 cm into the ego's box. A move forward along the ego's heading, at the gentlest of
+    :data:`REVERSE_ACCEL` that stops within it, clears it. The shortest move that clears every predicted box is
+    taken, at the search's margins, else half of them, else none (:data:`REVERSE_MARGIN_SCALES`), and the ego's
+    front may not pass the end of its lane by more than :data:`planner._junction.ENTRY_TOLERANCE_M` (a junction's
+    entry, where crossing traffic does not yield), nor its centre leave the lane. Never inside a junction
+    (:func:`planner._road.inside_junction`): intersection-v0 seed 5318 at ``spawn_probability`` 0.8 (unseen), where
+    the ego stood on its left turn, rolled on 0.7 m along its heading into the path of a car from its own entry
+    lane bound straight on, which highway-env's IDM does not let see it, and was hit. None where nothing passes.
+    """
+    state = ctx.state
+    v0 = float(state.ego[3])
+    if (cfg.max_reverse_speed <= 0.0 or v0 < 0.0 or v0 > cfg.max_reverse_speed
+            or inside_junction(state.road.network, state.ego_lane_index)):
+        return None
+    lane = state.road.network.get_lane(state.ego_lane_index)
+    s0 = float(lane_local(lane, state.ego[None, :2])[0][0])
+    room = float(lane.length) + ENTRY_TOLERANCE_M - s0 - 0.5 * state.ego_length
+    checked = replace(ctx, rss=None)
+    x0, y0, th0, _ = (float(c) for c in state.ego)
+    accels = [a for a in REVERSE_ACCEL if a <= cfg.emergency_decel + 1e-9] or [cfg.emergency_decel]
+    plans = []
+    for ahead in (d for d in FORWARD_M if d <= room):
+        for accel in accels:
+            if ahead < v0 * v0 / (2.0 * accel):
+                continue  # it cannot stop within this move at this acceleration
+            t, v, s = _sample_phases(_to_a_stand(v0, ahead, cfg.max_reverse_speed, accel), cfg.horizon_s, cfg.dt)
+            plan = np.column_stack([t, x0 + s * math.cos(th0), y0 + s * math.sin(th0), np.full(t.shape[0], th0), v])
+            if _stays_in_lane(plan, lane):
+                plans.append(plan)
+            break  # the gentlest acceleration that stops within the move
+    return _first_clear_at_shrinking_margins(checked, cfg, plans)
+
+
+def _first_clear_at_shrinking_margins(checked: SearchContext, cfg: PlannerConfig, plans: list[FloatArray]
+                                      ) -> FloatArray | None:
+    """Return the first of ``plans`` that clears every predicted box, at shrinking margins.
+
+    At the search's margins, else at half of them, else at none (:data:`REVERSE_MARGIN_SCALES`): where standing is
+    predicted to be hit, a way out that keeps less margin beats none. None where none clears even then.
+    """
     for scale in REVERSE_MARGIN_SCALES:
         margins = cfg if scale == 1.0 else replace(cfg, margin_long=scale * cfg.margin_long,
                                                    margin_lat=scale * cfg.margin_lat,
@@ -1400,6 +1464,7 @@ class PrimitivePlanner:
             traj, kind = emergency_manoeuvre(ctx, cfg)
             info.reverse = kind == "reverse"
             info.creep = kind == "creep"
+            info.forward = kind == "forward"
         return traj, info
 
     # -- internals ------------------------------------------------------------------------------

@@ -935,6 +935,22 @@ def test_the_ego_backs_away_from_a_wreck_sliding_at_it(seed, env_config):
     assert metrics["acc_max"] <= PlannerConfig().emergency_decel + 1e-6
 
 
+def test_the_ego_rolls_on_out_of_a_wreck_sliding_past_it():
+    """intersection-v0 seed 31496 at ``spawn_probability`` 0.8 (unseen; mplib 0.6.27 collides, *other*): two other
+    cars crash on the road out beside the ego's entry lane, and a wreck slides on along the ego's left side towards
+    its rear corner, where backing meets it too. The ego rolls on a little in its lane (mplib 0.6.28,
+    ``planner._search.forward_escape``; the planted scene is in tests/test_planner_safety.py) and the wreck stops
+    beside it. It does not arrive: the wrecks block the junction."""
+    from mplib import bundled_library
+    from sim import EpisodeRunner
+
+    metrics = EpisodeRunner("intersection-v0", "primitives", bundled_library(),
+                            env_config={"spawn_probability": 0.8}).run(31496).metrics
+    assert not metrics["crashed"], metrics["crash"]
+    assert not metrics["offroad"]
+    assert metrics["acc_max"] <= PlannerConfig().emergency_decel + 1e-6
+
+
 @pytest.mark.parametrize("seed", [13026])
 def test_intersection_wreck_sliding_into_the_waiting_ego_stays_the_open_kind(seed):
     """The open kind of collision (README, Open kinds of collision): a right-turner from the west and a straight-on

@@ -379,6 +379,82 @@ def test_the_ego_backs_away_from_a_wreck_that_would_hit_it_standing(library):
     env.close()
 
 
+def _ego_standing_short_of_its_entry(front_gap_m: float):
+    """intersection-v0 with the ego standing on its entry lane, its front ``front_gap_m`` short of the lane's end;
+    the road's vehicles are left to the caller."""
+    env = gym.make("intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    lane = road.network.get_lane(("o0", "ir0", 0))
+    ego = env.unwrapped.vehicle
+    s_ego = lane.length - front_gap_m - 0.5 * ego.LENGTH
+    ego.position, ego.heading, ego.speed = lane.position(s_ego, 0.0), float(lane.heading_at(s_ego)), 0.0
+    ego.lane_index, ego.lane = ("o0", "ir0", 0), lane
+    return env, road, ego
+
+
+def _wreck_sliding_past_the_waiting_ego():
+    """intersection-v0 seed 31496 at spawn_probability 0.8 (unseen), 6.8 s in: the ego stands with its front 0.9 m
+    short of its entry lane's end, and a wreck slides at 6.4 m/s from ahead and to its left, out of the junction
+    and along the road out beside the ego's lane, towards the ego's rear corner (positions, heading and speed as
+    in the episode, relative to the ego). highway-env's crashed cars stop within ``v · 1 s``: this one came to rest
+    2 cm into the ego's box."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env, road, ego = _ego_standing_short_of_its_entry(0.92)
+    wreck = IDMVehicle(road, ego.position + np.array([-4.58, -3.89]), ego.heading + math.pi - 0.375, 6.43)
+    wreck.crashed = True
+    road.vehicles = [ego, wreck]
+    return env, road, ego
+
+
+def _wreck_sliding_up_behind_the_waiting_ego():
+    """intersection-v0: the ego stands with its front 3 m short of its entry lane's end, and a wreck slides up behind
+    it along its lane at 3.5 m/s from 8 m back (centre to centre). highway-env's crashed cars stop within
+    ``v · 1 s``, so it comes to rest 4.5 m behind the ego's centre, in its body."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env, road, ego = _ego_standing_short_of_its_entry(3.0)
+    s_ego = float(ego.lane.local_coordinates(ego.position)[0])
+    wreck = IDMVehicle(road, ego.lane.position(s_ego - 8.0, 0.0), ego.heading, 3.5)
+    wreck.crashed = True
+    road.vehicles = [ego, wreck]
+    return env, road, ego
+
+
+@pytest.mark.parametrize("scene", [_wreck_sliding_past_the_waiting_ego, _wreck_sliding_up_behind_the_waiting_ego])
+def test_the_ego_rolls_on_out_of_a_wreck_that_backing_would_meet(scene):
+    """intersection-v0 seed 31496 at spawn_probability 0.8 (unseen, mplib 0.6.27 collides): a wreck slid on towards
+    the rear of the ego standing at its line, where standing and backing both meet it. The emergency manoeuvre rolls
+    the ego on a little along its lane (``planner._search.forward_escape``), its front at most 0.5 m past the lane's
+    end, and stands; in highway-env's own simulation the wreck then misses it, where it hits the ego standing. With
+    ``max_reverse_speed`` 0 (no escapes at walking pace) the ego stands, as before. The same for a wreck sliding up
+    behind the ego in its own lane, which until mplib 0.6.28 was exempt from the box check as the ego's follower
+    (followers brake for the ego; a wreck does not), so that standing counted as clear of it."""
+    from planner._junction import ENTRY_TOLERANCE_M
+    from planner._search import build_context, emergency_manoeuvre
+
+    env, road, ego = scene()
+    state = WorldState.from_env(env)
+    lane = road.network.get_lane(("o0", "ir0", 0))
+    cfg = PlannerConfig.for_env("intersection-v0")
+    ctx = build_context(state, cfg, cfg.horizon_s + 4.0)
+    assert not np.any(ctx.exempt_follower)
+    plan, kind = emergency_manoeuvre(ctx, cfg)
+    assert kind == "forward"
+    along = (plan[:, 1:3] - plan[0, 1:3]) @ np.array([math.cos(ego.heading), math.sin(ego.heading)])
+    assert float(along[-1]) > 0.0 and float(plan[:, 4].min()) >= 0.0 and plan[-1, 4] == 0.0
+    np.testing.assert_allclose(plan[:, 3], ego.heading)  # straight on, along its heading
+    s_front = float(lane.local_coordinates(plan[-1, 1:3])[0]) + 0.5 * ego.LENGTH
+    assert s_front <= lane.length + ENTRY_TOLERANCE_M + 1e-6
+    still = cfg.with_overrides({"max_reverse_speed": 0.0})
+    standing, kind = emergency_manoeuvre(build_context(state, still, still.horizon_s + 4.0), still)
+    assert kind == "fallback" and float(np.hypot(*(standing[-1, 1:3] - standing[0, 1:3]))) < 0.01
+    assert _plan_meets(*scene(), standing) == [True]
+    assert _plan_meets(*scene(), plan) == [False]
+    env.close()
+
+
 @pytest.mark.parametrize(("gap_m", "speed", "most_m"), [(10.0, 5.0, 3.0), (3.0, 0.0, 2.0), (1.0, 0.0, None)])
 def test_backing_away_leaves_a_follower_its_rss_distance(library, gap_m, speed, most_m):
     """Backing away, the ego must leave each follower in its lane the RSS distance of a new follower (0.5 s response,
