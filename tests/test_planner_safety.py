@@ -1516,7 +1516,8 @@ def test_a_standing_ego_creeps_into_a_free_neighbour_lane_out_of_a_sliding_wreck
     (``planner._search._creep_plan``; exit-v0 with ``lanes_count`` 3, seed 18079, unseen: stopped behind wrecks in
     lane 1, the ego was hit by a car pushed off a pile in lane 2). It creeps the farthest distance that clears every
     box, within ``CREEP_MPS`` and ``CREEP_ACCEL``, and in highway-env's own simulation the wreck then misses it,
-    where it hits the ego standing. With both neighbouring lanes taken, it does not creep."""
+    where it hits the ego standing. With both neighbouring lanes taken, it does not creep: since mplib 0.6.28 it
+    rolls on along its own lane instead (``planner._search.forward_escape``), and the wreck misses it there too."""
     from planner._search import CREEP_ACCEL, CREEP_DIST_M, CREEP_MPS, emergency_manoeuvre, emergency_plan
 
     cfg = PlannerConfig()
@@ -1539,7 +1540,9 @@ def test_a_standing_ego_creeps_into_a_free_neighbour_lane_out_of_a_sliding_wreck
     env, _, _ = _wreck_sliding_at_the_standing_ego(blocked=True)
     blocked = WorldState.from_env(env)
     kept, kind = emergency_manoeuvre(build_context(blocked, cfg, t_max), cfg)
-    assert kind in ("reverse", "fallback") and float(np.abs(kept[:, 2] - 4.0).max()) < 1e-6  # in lane 1, no creep
+    # in lane 1, no creep: since mplib 0.6.28 it rolls on along lane 1 (forward_escape), and the wreck misses it
+    assert kind == "forward" and float(np.abs(kept[:, 2] - 4.0).max()) < 1e-6
+    assert _plan_meets(*_wreck_sliding_at_the_standing_ego(blocked=True), kept, 6.0) == [False, False, False]
     env.close()
 
 
