@@ -73,7 +73,8 @@ class PlannerConfig:
     comfort_decel: float = 2.0  # [m/s^2] deceleration used to anticipate slow-downs along the road
     emergency_decel: float = 6.0  # [m/s^2] strongest braking of checked fallback plans (IDMVehicle.ACC_MAX)
     max_brake: float = 9.0  # [m/s^2] braking limit of the vehicle (sim TrackingController.max_brake): last resort
-    max_reverse_speed: float = 3.0  # [m/s] fastest backing away from an impact no stop avoids (0: never back)
+    max_reverse_speed: float = 3.0  # [m/s] fastest backing away, or rolling on in lane, from an impact no stop
+    # avoids (0: neither; planner._search.reverse_escape, forward_escape)
     max_accel: float = 6.0  # [m/s^2] strongest acceleration of the vehicle model (hard, every plan sample)
     target_speed: float = 30.0  # [m/s] desired speed (capped by lane speed limits if below)
     respect_speed_limit: bool = True  # cap target speed at the lane speed limit
