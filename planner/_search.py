@@ -1170,7 +1170,7 @@ def reverse_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     lane = state.road.network.get_lane(state.ego_lane_index)
     checked = replace(ctx, rss=None)
     room = _room_behind(ctx, cfg, lane)
-    accels = [a for a in REVERSE_ACCEL if a <= cfg.emergency_decel + 1e-9] or [cfg.emergency_decel]
+    accels = _escape_accels(cfg)
     plans = []
     for back in sorted((b for b in REVERSE_BACK_M if b <= room), reverse=True):
         for accel in accels:
@@ -1212,18 +1212,26 @@ def forward_escape(ctx: SearchContext, cfg: PlannerConfig) -> FloatArray | None:
     room = float(lane.length) + ENTRY_TOLERANCE_M - s0 - 0.5 * state.ego_length
     checked = replace(ctx, rss=None)
     x0, y0, th0, _ = (float(c) for c in state.ego)
-    accels = [a for a in REVERSE_ACCEL if a <= cfg.emergency_decel + 1e-9] or [cfg.emergency_decel]
+    accels = _escape_accels(cfg)
     plans = []
     for ahead in (d for d in FORWARD_M if d <= room):
-        for accel in accels:
-            if ahead < v0 * v0 / (2.0 * accel):
-                continue  # it cannot stop within this move at this acceleration
-            t, v, s = _sample_phases(_to_a_stand(v0, ahead, cfg.max_reverse_speed, accel), cfg.horizon_s, cfg.dt)
-            plan = np.column_stack([t, x0 + s * math.cos(th0), y0 + s * math.sin(th0), np.full(t.shape[0], th0), v])
-            if _stays_in_lane(plan, lane):
-                plans.append(plan)
-            break  # the gentlest acceleration that stops within the move
+        # the gentlest acceleration that stops within the move
+        accel = next((a for a in accels if ahead >= v0 * v0 / (2.0 * a)), None)
+        if accel is None:
+            continue
+        t, v, s = _sample_phases(_to_a_stand(v0, ahead, cfg.max_reverse_speed, accel), cfg.horizon_s, cfg.dt)
+        plan = np.column_stack([t, x0 + s * math.cos(th0), y0 + s * math.sin(th0), np.full(t.shape[0], th0), v])
+        if _stays_in_lane(plan, lane):
+            plans.append(plan)
     return _first_clear_at_shrinking_margins(checked, cfg, plans)
+
+
+def _escape_accels(cfg: PlannerConfig) -> list[float]:
+    """Return the accelerations [m/s²] of the reverse and forward escapes, gentlest first.
+
+    :data:`REVERSE_ACCEL` up to ``emergency_decel``; ``emergency_decel`` alone where all of them exceed it.
+    """
+    return [a for a in REVERSE_ACCEL if a <= cfg.emergency_decel + 1e-9] or [cfg.emergency_decel]
 
 
 def _first_clear_at_shrinking_margins(checked: SearchContext, cfg: PlannerConfig, plans: list[FloatArray]

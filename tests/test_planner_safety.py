@@ -283,20 +283,29 @@ def test_a_crashed_car_is_predicted_to_slide_straight_on_as_highway_env_moves_it
     env.close()
 
 
+def _ego_standing_short_of_its_entry(front_gap_m: float):
+    """intersection-v0 with the ego standing on its entry lane, its front ``front_gap_m`` short of the lane's end;
+    the road's vehicles are left to the caller."""
+    env = gym.make("intersection-v0")
+    env.reset(seed=0)
+    road = env.unwrapped.road
+    lane = road.network.get_lane(("o0", "ir0", 0))
+    ego = env.unwrapped.vehicle
+    s_ego = lane.length - front_gap_m - 0.5 * ego.LENGTH
+    ego.position, ego.heading, ego.speed = lane.position(s_ego, 0.0), float(lane.heading_at(s_ego)), 0.0
+    ego.lane_index, ego.lane = ("o0", "ir0", 0), lane
+    return env, road, ego
+
+
 def _wreck_before_the_waiting_ego(follower_gap_m: float | None = None, follower_speed: float = 0.0):
     """intersection-v0: the ego stands 3 m short of its entry lane's end, and a wreck slides at it head-on at 6 m/s
     from 9 m ahead (centre to centre), as the wrecks of the open kind did (seeds 192, 554, 16080). Optionally an IDM
     car follows in the ego's lane, ``follower_gap_m`` behind it (bumper to bumper), at ``follower_speed``."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    env = gym.make("intersection-v0")
-    env.reset(seed=0)
-    road = env.unwrapped.road
-    lane = road.network.get_lane(("o0", "ir0", 0))
-    ego = env.unwrapped.vehicle
-    s_ego = lane.length - 3.0
-    ego.position, ego.heading, ego.speed = lane.position(s_ego, 0.0), float(lane.heading_at(s_ego)), 0.0
-    ego.lane_index, ego.lane = ("o0", "ir0", 0), lane
+    env, road, ego = _ego_standing_short_of_its_entry(0.5)  # its centre 3 m short
+    lane = ego.lane
+    s_ego = float(lane.local_coordinates(ego.position)[0])
     wreck = IDMVehicle(road, lane.position(s_ego + 9.0, 0.0), ego.heading + math.pi, 6.0)
     wreck.crashed = True
     road.vehicles = [ego, wreck]
@@ -377,20 +386,6 @@ def test_the_ego_backs_away_from_a_wreck_that_would_hit_it_standing(library):
     assert _plan_meets(*_wreck_before_the_waiting_ego(), standing) == [True]
     assert _plan_meets(*_wreck_before_the_waiting_ego(), plan) == [False]
     env.close()
-
-
-def _ego_standing_short_of_its_entry(front_gap_m: float):
-    """intersection-v0 with the ego standing on its entry lane, its front ``front_gap_m`` short of the lane's end;
-    the road's vehicles are left to the caller."""
-    env = gym.make("intersection-v0")
-    env.reset(seed=0)
-    road = env.unwrapped.road
-    lane = road.network.get_lane(("o0", "ir0", 0))
-    ego = env.unwrapped.vehicle
-    s_ego = lane.length - front_gap_m - 0.5 * ego.LENGTH
-    ego.position, ego.heading, ego.speed = lane.position(s_ego, 0.0), float(lane.heading_at(s_ego)), 0.0
-    ego.lane_index, ego.lane = ("o0", "ir0", 0), lane
-    return env, road, ego
 
 
 def _wreck_sliding_past_the_waiting_ego():
